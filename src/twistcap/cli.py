@@ -1,0 +1,175 @@
+"""Command line: ``twistcap <command> ...``. Each command parses its arguments, builds a config and calls
+one library function. Any :class:`TwistcapError` becomes one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Callable
+
+from . import __version__
+from .errors import InputError, TwistcapError
+
+EXIT_INPUT = 2
+
+
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line + usage, exit 2 (argparse's default, made explicit)
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(EXIT_INPUT)
+
+
+def _command(sub, name: str, help_text: str, example: str) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help_text, description=help_text, epilog=f"example:\n  {example}",
+                          formatter_class=_formatter)
+
+
+# --- info --------------------------------------------------------------------------------------------
+def _add_recording_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("recording", type=Path, help="recording folder (twistcap, TUM or stereo layout)")
+    p.add_argument("--camera", choices=["tum-fr1", "tum-fr2", "tum-fr3"],
+                   help="TUM intrinsics preset when the folder has no camera.json")
+    p.add_argument("--strict", action="store_true", help="treat gaps in frame numbering as errors")
+    p.add_argument("--max-dt-ms", type=float, default=20.0,
+                   help="TUM: colour/depth association window in milliseconds (default 20)")
+
+
+def _open(args):
+    from .io.recording import open_recording
+
+    stereo = None
+    if getattr(args, "stereo_config", None):
+        from .config import load_stereo_config
+
+        stereo = load_stereo_config(args.stereo_config)
+    return open_recording(args.recording, camera=args.camera, strict=args.strict, stereo=stereo,
+                          max_dt_s=args.max_dt_ms / 1000.0)
+
+
+def cmd_info(args) -> int:
+    from .io.summary import format_summary, summarize_recording
+
+    info = summarize_recording(_open(args), max_frames=args.sample)
+    print(json.dumps(info, indent=2) if args.json else format_summary(info))
+    return 0
+
+
+# --- synth -------------------------------------------------------------------------------------------
+def _parse_hide(text: str) -> dict:
+    try:
+        name, start, stop = text.split(":")
+        return {"marker": name, "start": int(start), "stop": int(stop)}
+    except ValueError:
+        raise InputError(f"--hide: expected NAME:START:STOP, got {text!r}") from None
+
+
+def cmd_synth(args) -> int:
+    from ._progress import Progress
+    from .config import load_synth_config
+    from .synth import synthesize
+
+    overrides = {"frames": args.frames, "fps": args.fps, "seed": args.seed, "motion": args.motion,
+                 "motion_file": str(args.motion_file) if args.motion_file else None,
+                 "c3d_start_s": args.c3d_start, "marker_palette": args.palette, "sleeve": args.sleeve,
+                 "sensor.depth_noise_k": args.noise_k, "sensor.gain_amplitude": args.gain,
+                 "stereo": True if args.stereo else None, "baseline_m": args.baseline,
+                 "parametric.twist_amplitude_deg": args.twist_amplitude, "parametric.twist_hz": args.twist_hz}
+    if args.motion_file and not args.motion:
+        overrides["motion"] = "c3d" if args.motion_file.suffix.lower() == ".c3d" else "csv"
+    if args.hide:
+        overrides["hide"] = [_parse_hide(h) for h in args.hide]
+    config = load_synth_config(args.config, **overrides)
+    progress = Progress("rendering", config.frames)
+    summary = synthesize(args.out, config, overwrite=args.overwrite, progress=progress)
+    progress.close()
+    print(f"wrote {summary['frames']} frames to {args.out} ({summary['total_fps']:.1f} frames/s, "
+          f"rendering alone {summary['render_fps']:.1f} frames/s); ground truth in {Path(args.out) / 'truth'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="twistcap", formatter_class=_formatter,
+                     description="Motion capture from one RGB-D or stereo camera: colour markers, joint "
+                                 "positions and forearm twist from 3D surface flow.",
+                     epilog="examples:\n  twistcap demo demo_out\n  twistcap synth rec --frames 90\n"
+                            "  twistcap run rec --config rec/markers.toml --out results\n\n"
+                            "Run 'twistcap COMMAND --help' for the options of one command.")
+    parser.add_argument("--version", action="version", version=f"twistcap {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show Python tracebacks for internal errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = _command(sub, "info", "Describe a recording: frames, size, fps, depth range, invalid depth.",
+                 "twistcap info rec/   (or: twistcap info tum_folder --camera tum-fr2)")
+    _add_recording_options(p)
+    p.add_argument("--sample", type=int, default=30, help="frames decoded for depth statistics (0 = all)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=cmd_info)
+
+    p = _command(sub, "synth", "Render a synthetic RGB-D (or stereo) recording of a person's arms, with ground "
+                               "truth.", "twistcap synth rec --frames 90 --hide R_WRIST:40:50")
+    p.add_argument("out", type=Path, help="output recording folder (must not exist, or use --overwrite)")
+    p.add_argument("--config", type=Path, help="synth TOML file (see docs/synth.md); flags override it")
+    p.add_argument("--frames", type=int)
+    p.add_argument("--fps", type=float)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--motion", choices=["parametric", "csv", "c3d"])
+    p.add_argument("--motion-file", type=Path, help="CSV of joint centres and twist, or a C3D mocap file")
+    p.add_argument("--c3d-start", type=float, help="seconds into the C3D file to start from")
+    p.add_argument("--palette", choices=["distinct", "shared"], help="six colours, or the same three on both arms")
+    p.add_argument("--sleeve", choices=["textured", "plain"])
+    p.add_argument("--noise-k", type=float, help="depth noise sigma_z = k z^2 (default 0.0015)")
+    p.add_argument("--gain", type=float, help="lighting gain amplitude (default 0.3 = +-30%%)")
+    p.add_argument("--twist-amplitude", type=float, help="parametric twist amplitude, degrees")
+    p.add_argument("--twist-hz", type=float, help="parametric twist frequency, Hz")
+    p.add_argument("--hide", action="append", metavar="NAME:START:STOP", help="hide a marker for frames START..STOP-1")
+    p.add_argument("--stereo", action="store_true", help="render a stereo pair instead of RGB-D")
+    p.add_argument("--baseline", type=float, help="stereo baseline in metres (default 0.12)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_synth)
+
+    for register in _EXTRA_COMMANDS:
+        register(sub)
+    return parser
+
+
+_EXTRA_COMMANDS: list[Callable] = []
+
+
+def _showwarning(message, category, filename, lineno, file=None, line=None) -> None:
+    sys.stderr.write(f"twistcap: warning: {message}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_INPUT
+    warnings.showwarning = _showwarning
+    try:
+        return int(args.func(args) or 0)
+    except TwistcapError as exc:
+        sys.stderr.write(f"twistcap: error: {exc}\n")
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        sys.stderr.write("twistcap: interrupted\n")
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception as exc:  # a bug, not bad input: say so in one line unless --debug
+        if args.debug:
+            raise
+        sys.stderr.write(f"twistcap: internal error: {type(exc).__name__}: {exc} (rerun with --debug for details)\n")
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

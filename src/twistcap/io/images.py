@@ -1,0 +1,104 @@
+"""Image files: strict decoding (truncated or corrupt files are errors) and atomic writing."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"
+
+
+def _read_bytes(path: Path, what: str) -> bytes:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: {what} file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read {what} file ({exc.strerror})") from None
+    if not data:
+        raise InputError(f"{path}: {what} file is empty")
+    return data
+
+
+def _decode(path: Path, data: bytes, what: str) -> np.ndarray:
+    # libpng and libjpeg decode a truncated file silently in some builds; check the end markers first.
+    if data.startswith(_PNG_MAGIC):
+        if not data.rstrip(b"\0").endswith(_PNG_END):
+            raise InputError(f"{path}: {what} image is truncated (no PNG end chunk)")
+    elif data.startswith(b"\xff\xd8"):
+        if b"\xff\xd9" not in data[-64:]:
+            raise InputError(f"{path}: {what} image is truncated (no JPEG end marker)")
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(f"{path}: {what} image is corrupt or not an image")
+    return image
+
+
+def read_color(path: str | os.PathLike) -> np.ndarray:
+    """Read an 8-bit colour image as (H, W, 3) uint8 RGB. Grey images are expanded to three channels."""
+    path = Path(path)
+    image = _decode(path, _read_bytes(path, "colour"), "colour")
+    if image.dtype != np.uint8:
+        raise InputError(f"{path}: colour image must be 8-bit, got {image.dtype}")
+    if image.ndim == 2:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    if image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_gray(path: str | os.PathLike) -> np.ndarray:
+    """Read an 8-bit image as (H, W) uint8 grey."""
+    path = Path(path)
+    image = _decode(path, _read_bytes(path, "image"), "image")
+    if image.dtype != np.uint8:
+        raise InputError(f"{path}: image must be 8-bit, got {image.dtype}")
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        image = cv2.cvtColor(image, code)
+    return image
+
+
+def read_depth(path: str | os.PathLike) -> np.ndarray:
+    """Read a 16-bit single-channel depth PNG as (H, W) uint16 (raw sensor units)."""
+    path = Path(path)
+    image = _decode(path, _read_bytes(path, "depth"), "depth")
+    if image.ndim != 2:
+        raise InputError(f"{path}: depth image must have one channel, got {image.shape[2]}")
+    if image.dtype != np.uint16:
+        kind = "8-bit" if image.dtype == np.uint8 else f"{image.dtype}"
+        raise InputError(f"{path}: {kind} depth image, expected 16-bit (uint16)")
+    return image
+
+
+def read_label_png(path: str | os.PathLike) -> np.ndarray:
+    """Read an 8- or 16-bit single-channel PNG without conversion."""
+    path = Path(path)
+    image = _decode(path, _read_bytes(path, "label"), "label")
+    if image.ndim != 2:
+        raise InputError(f"{path}: expected a single-channel image")
+    return image
+
+
+def encode_png(image: np.ndarray, *, rgb: bool = False, compression: int = 1) -> bytes:
+    """PNG bytes of an (H, W) uint8/uint16 or (H, W, 3) uint8 image (``rgb=True``: input is RGB)."""
+    if rgb:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    if not ok:
+        raise InputError("could not encode PNG")
+    return buf.tobytes()
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray, *, rgb: bool = False) -> None:
+    """Write a PNG atomically (temporary name, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(encode_png(image, rgb=rgb))
+    os.replace(tmp, path)

@@ -1,0 +1,162 @@
+"""Ground truth written beside a synthetic recording, and reading it back for scoring.
+
+Layout (inside the recording folder)::
+
+    truth/scene.npz        body poses (T, B, 4, 4), primitive -> body, marker centres, joints, twist
+    truth/markers.csv      frame,time_s,marker,x_m,y_m,z_m,n_px    (true centres, visible pixel counts)
+    truth/joints.csv       frame,time_s,joint,x_m,y_m,z_m
+    truth/twist.csv        frame,time_s,link,twist_increment_deg,twist_deg
+    truth/labels/N.png     uint8 primitive label per pixel (0 = none)
+    truth/depth/N.png      uint16 noise-free depth, metres = value / 10000
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.images import read_depth, read_label_png, write_png
+
+TRUTH_DEPTH_SCALE = 10000.0
+
+
+class TruthWriter:
+    def __init__(self, root: Path, scene, *, images: bool = True) -> None:
+        self.root = root
+        self.scene = scene
+        self.images = images
+        root.mkdir(parents=True, exist_ok=True)
+        if images:
+            (root / "labels").mkdir(exist_ok=True)
+            (root / "depth").mkdir(exist_ok=True)
+        self.n_px = np.zeros((scene.T, len(scene.markers)), dtype=np.int64)
+        self.primitive_names: list[str] = []
+        self.primitive_bodies: list[str] = []
+
+    def add(self, frame: int, render, primitives, owners) -> None:
+        if not self.primitive_names:
+            self.primitive_names = [p.name for p in primitives]
+            self.primitive_bodies = list(owners)
+        counts = np.bincount(render.labels.ravel(), minlength=len(primitives) + 1)
+        for k, marker in enumerate(self.scene.markers):
+            self.n_px[frame, k] = counts[self.primitive_names.index(marker.name) + 1]
+        if self.images:
+            write_png(self.root / "labels" / f"{frame:06d}.png", render.labels)
+            z = render.depth.astype(np.float64) * TRUTH_DEPTH_SCALE
+            ok = np.isfinite(z) & (z < 65535)
+            depth = np.zeros(z.shape, dtype=np.uint16)
+            depth[ok] = np.rint(z[ok]).astype(np.uint16)
+            write_png(self.root / "depth" / f"{frame:06d}.png", depth)
+
+    def finish(self) -> None:
+        sc = self.scene
+        T = sc.T
+        times = np.arange(T) / sc.motion.fps
+        body_index = {b: i for i, b in enumerate(sc.bodies)}
+        poses = np.stack([sc.body_poses[b] for b in sc.bodies], axis=1)
+        twist_links = sorted(sc.twist_increments_deg)
+        np.savez_compressed(
+            self.root / "scene.npz",
+            body_names=np.array(sc.bodies), body_poses=poses,
+            primitive_names=np.array(self.primitive_names),
+            primitive_bodies=np.array([body_index[b] for b in self.primitive_bodies]),
+            marker_names=np.array([m.name for m in sc.markers]),
+            marker_centres=np.stack([m.centres for m in sc.markers], axis=1), marker_n_px=self.n_px,
+            joint_names=np.array(sorted(sc.joints)), joints=np.stack([sc.joints[j] for j in sorted(sc.joints)], 1),
+            twist_links=np.array(twist_links),
+            twist_increments_deg=np.stack([sc.twist_increments_deg[k] for k in twist_links], 1),
+            fps=sc.motion.fps)
+        with open(self.root / "markers.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["frame", "time_s", "marker", "x_m", "y_m", "z_m", "n_px"])
+            for t in range(T):
+                for k, m in enumerate(sc.markers):
+                    w.writerow([t, f"{times[t]:.6f}", m.name, *(f"{v:.6f}" for v in m.centres[t]), self.n_px[t, k]])
+        with open(self.root / "joints.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["frame", "time_s", "joint", "x_m", "y_m", "z_m"])
+            for t in range(T):
+                for j in sorted(sc.joints):
+                    w.writerow([t, f"{times[t]:.6f}", j, *(f"{v:.6f}" for v in sc.joints[j][t])])
+        with open(self.root / "twist.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["frame", "time_s", "link", "twist_increment_deg", "twist_deg"])
+            for link in twist_links:
+                inc = sc.twist_increments_deg[link]
+                cum = np.cumsum(inc)
+                for t in range(T):
+                    w.writerow([t, f"{times[t]:.6f}", link, f"{inc[t]:.6f}", f"{cum[t]:.6f}"])
+
+
+class SynthTruth:
+    """Ground truth of a synthetic recording.
+
+    Attributes
+    ----------
+    marker_names : list of str
+    marker_centres : (T, N, 3) true marker centres, metres, camera frame
+    marker_n_px : (T, N) visible pixels per marker
+    joints : dict name -> (T, 3)
+    twist_increments_deg : dict link -> (T,)
+    """
+
+    def __init__(self, recording: str | Path) -> None:
+        self.path = Path(recording)
+        npz = self.path / "truth" / "scene.npz"
+        if not npz.exists():
+            raise InputError(f"{self.path}: no ground truth (truth/scene.npz); is this a synthetic recording?")
+        with np.load(npz) as data:
+            self.body_names = [str(x) for x in data["body_names"]]
+            self.body_poses = data["body_poses"]
+            self.primitive_names = [str(x) for x in data["primitive_names"]]
+            self.primitive_bodies = data["primitive_bodies"]
+            self.marker_names = [str(x) for x in data["marker_names"]]
+            self.marker_centres = data["marker_centres"]
+            self.marker_n_px = data["marker_n_px"]
+            self.joints = {str(n): data["joints"][:, k] for k, n in enumerate(data["joint_names"])}
+            self.twist_increments_deg = {str(n): data["twist_increments_deg"][:, k]
+                                         for k, n in enumerate(data["twist_links"])}
+            self.fps = float(data["fps"])
+        self.n_frames = self.body_poses.shape[0]
+
+    def twist_deg(self, link: str) -> np.ndarray:
+        """Cumulative twist (T,) in degrees."""
+        return np.cumsum(self.twist_increments_deg[link])
+
+    def labels(self, frame: int) -> np.ndarray:
+        return read_label_png(self.path / "truth" / "labels" / f"{frame:06d}.png")
+
+    def depth(self, frame: int) -> np.ndarray:
+        """Noise-free depth (H, W) float64 metres, NaN where nothing was hit."""
+        d = read_depth(self.path / "truth" / "depth" / f"{frame:06d}.png").astype(np.float64) / TRUTH_DEPTH_SCALE
+        d[d <= 0] = np.nan
+        return d
+
+    def body_of_label(self, labels: np.ndarray) -> np.ndarray:
+        """Body index per label (-1 for label 0)."""
+        lut = np.concatenate([[-1], self.primitive_bodies])
+        return lut[labels]
+
+    def flow(self, frame_a: int, frame_b: int, pixels: np.ndarray, camera) -> tuple[np.ndarray, np.ndarray]:
+        """Exact 3D flow of the surface seen at integer ``pixels`` (M, 2) (u, v) in ``frame_a``.
+
+        Returns (start, end), each (M, 3) metres: the true surface point at ``frame_a`` and the same
+        material point at ``frame_b``. NaN where the pixel sees nothing.
+        """
+        from ..calib.camera import unproject
+
+        pixels = np.asarray(pixels)
+        u = np.rint(pixels[:, 0]).astype(int)
+        v = np.rint(pixels[:, 1]).astype(int)
+        z = self.depth(frame_a)[v, u]
+        start = unproject(np.stack([u, v], -1).astype(float), z, camera)
+        body = self.body_of_label(self.labels(frame_a)[v, u])
+        end = np.full_like(start, np.nan)
+        for b in np.unique(body[body >= 0]):
+            sel = body == b
+            rel = self.body_poses[frame_b, b] @ np.linalg.inv(self.body_poses[frame_a, b])
+            end[sel] = start[sel] @ rel[:3, :3].T + rel[:3, 3]
+        return start, end
