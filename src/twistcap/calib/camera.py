@@ -40,8 +40,8 @@ def project(points: np.ndarray, camera: CameraModel) -> np.ndarray:
     if camera.has_distortion:
         x, y = _distort(x, y, camera.distortion)
     uv = np.stack([camera.fx * x + camera.cx, camera.fy * y + camera.cy], axis=-1)
-    uv[~(z > 0)] = np.nan
-    return uv
+    ok = (z > 0) & np.isfinite(points).all(axis=-1)
+    return np.where(ok[..., None], uv, np.nan)
 
 
 def unproject(pixels: np.ndarray, depth: np.ndarray | float, camera: CameraModel) -> np.ndarray:

@@ -1,0 +1,39 @@
+"""Shared fixtures: synthetic recordings with ground truth, and the real data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twistcap.config import load_synth_config
+from twistcap.synth import synthesize
+
+SHARED_DATA = Path(os.environ.get("TWISTCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+
+
+def shared_data(*parts: str) -> Path:
+    """Path into ../shared/data, skipping the test with a reason when it is absent."""
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real data not available: {path} (../shared/data is not part of a user's clone)")
+    return path
+
+
+def make_recording(root: Path, name: str, **overrides) -> Path:
+    out = root / name
+    synthesize(out, load_synth_config(None, **overrides))
+    return out
+
+
+@pytest.fixture(scope="session")
+def short_recording(tmp_path_factory) -> Path:
+    """12 frames of the default scene (noise on), 640x480."""
+    return make_recording(tmp_path_factory.mktemp("synth"), "short", frames=12)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)

@@ -1,0 +1,94 @@
+"""The command line: help with examples, version, one-line errors with exit code 2, no partial output."""
+
+import subprocess
+import sys
+
+import pytest
+
+from twistcap import __version__
+from twistcap.cli import build_parser, main
+
+
+def _commands():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    return sorted(sub.choices)
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"twistcap {__version__}"
+
+
+@pytest.mark.parametrize("command", _commands())
+def test_every_command_has_help_with_an_example(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "example:" in out and f"twistcap {command}" in out.split("example:")[1]
+
+
+def test_console_script_runs():
+    result = subprocess.run([sys.executable, "-m", "twistcap.cli", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "info" in result.stdout
+
+
+def test_info_on_synthetic_recording(short_recording, capsys):
+    assert main(["info", str(short_recording)]) == 0
+    out = capsys.readouterr().out
+    assert "frames           12" in out and "640 x 480" in out and "invalid depth" in out
+
+
+def _error_line(capsys):
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_info_on_missing_folder(tmp_path, capsys):
+    assert main(["info", str(tmp_path / "missing")]) == 2
+    assert "recording not found" in _error_line(capsys)
+
+
+def test_info_on_broken_camera_json(short_recording, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "rec"
+    shutil.copytree(short_recording, copy)
+    (copy / "camera.json").write_text("{")
+    assert main(["info", str(copy)]) == 2
+    line = _error_line(capsys)
+    assert "camera.json" in line and "malformed JSON" in line
+
+
+def test_synth_refuses_existing_folder_and_leaves_it(tmp_path, capsys):
+    out = tmp_path / "rec"
+    out.mkdir()
+    (out / "mine.txt").write_text("data")
+    assert main(["synth", str(out), "--frames", "2"]) == 2
+    assert "not empty" in _error_line(capsys)
+    assert [p.name for p in out.iterdir()] == ["mine.txt"]
+
+
+def test_synth_bad_hide_flag(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "r"), "--hide", "R_WRIST-3-4"]) == 2
+    assert "NAME:START:STOP" in _error_line(capsys)
+    assert not (tmp_path / "r").exists()
+
+
+def test_gap_warning_is_one_line(short_recording, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "rec"
+    shutil.copytree(short_recording, copy)
+    for sub in ("color", "depth"):
+        (copy / sub / "000005.png").unlink()
+    assert main(["info", str(copy), "--sample", "2"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("twistcap: warning:") and "jump from 4 to 6" in err
+    assert main(["info", str(copy), "--strict"]) == 2

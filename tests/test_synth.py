@@ -1,0 +1,160 @@
+"""The synthetic renderer: determinism, self-consistent ground truth, sensor effects, motion sources."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from twistcap import InputError
+from twistcap.calib import project, unproject
+from twistcap.config import load_synth_config
+from twistcap.io import open_recording
+from twistcap.synth import SynthTruth, build_motion, motion_from_c3d, synthesize
+from twistcap.synth.scene import FOREARM_SEMI_AXES
+
+from .conftest import make_recording, shared_data
+
+
+def test_same_seed_same_recording(tmp_path):
+    a = make_recording(tmp_path, "a", frames=2, seed=7)
+    b = make_recording(tmp_path, "b", frames=2, seed=7)
+    c = make_recording(tmp_path, "c", frames=2, seed=8)
+    fa, fb, fc = (open_recording(p).read(1) for p in (a, b, c))
+    assert np.array_equal(fa.color, fb.color)
+    np.testing.assert_array_equal(fa.points, fb.points)
+    assert not np.array_equal(fa.color, fc.color)
+
+
+def test_marker_pixels_centroid_lies_within_radius_of_true_centre(short_recording):
+    rec, truth = open_recording(short_recording), SynthTruth(short_recording)
+    r = 0.02
+    for f in (0, 11):
+        labels, depth = truth.labels(f), truth.depth(f)
+        for k, name in enumerate(truth.marker_names):
+            v, u = np.nonzero(labels == truth.primitive_names.index(name) + 1)
+            assert len(u) == truth.marker_n_px[f, k] > 100
+            pts = unproject(np.stack([u, v], -1).astype(float), depth[v, u], rec.camera)
+            centre = truth.marker_centres[f, k]
+            assert np.abs(np.linalg.norm(pts - centre, axis=1) - r).max() < 1e-4  # pixels lie on the sphere
+            offset = np.linalg.norm(pts.mean(axis=0) - centre)
+            assert offset < r
+            assert offset == pytest.approx(2 * r / 3, abs=0.0015)  # the visible-cap bias the tracker corrects
+
+
+def test_truth_flow_lands_on_the_same_material_point(short_recording):
+    rec, truth = open_recording(short_recording), SynthTruth(short_recording)
+    a, b = 4, 6
+    body = truth.body_names.index("R_FOREARM")
+    labels = truth.labels(a)
+    v, u = np.nonzero(truth.body_of_label(labels) == body)
+    start, end = truth.flow(a, b, np.stack([u, v], -1), rec.camera)
+    assert np.median(np.linalg.norm(end - start, axis=1)) > 0.002  # the forearm really moves
+    q = project(end, rec.camera)
+    qi = np.rint(q).astype(int)
+    depth_b = truth.depth(b)[qi[:, 1], qi[:, 0]]
+    visible = np.abs(depth_b - end[:, 2]) < 0.003
+    assert visible.mean() > 0.8
+    same_body = truth.body_of_label(truth.labels(b))[qi[:, 1], qi[:, 0]] == body
+    assert same_body[visible].mean() > 0.99
+    inv_a = np.linalg.inv(truth.body_poses[a, body])
+    inv_b = np.linalg.inv(truth.body_poses[b, body])
+    material_a = start @ inv_a[:3, :3].T + inv_a[:3, 3]
+    seen_b = unproject(q, depth_b, rec.camera)
+    material_b = seen_b @ inv_b[:3, :3].T + inv_b[:3, 3]
+    err = np.linalg.norm(material_a - material_b, axis=1)[visible & same_body]
+    assert np.median(err) < 0.0005 and np.percentile(err, 90) < 0.0015  # within the pixel footprint
+
+
+def test_parametric_twist_truth_matches_the_sinusoid(short_recording):
+    truth = SynthTruth(short_recording)
+    cfg = load_synth_config(None).parametric
+    t = np.arange(truth.n_frames) / truth.fps
+    expected = cfg.twist_amplitude_deg * np.sin(2 * np.pi * cfg.twist_hz * t + np.radians(cfg.twist_phase_deg))
+    np.testing.assert_allclose(truth.twist_deg("R_FOREARM"), expected - expected[0], atol=1e-6)
+
+
+def test_markers_sit_on_the_skin_outside_the_limb(short_recording):
+    truth = SynthTruth(short_recording)
+    for side in "RL":
+        for joint in ("ELBOW", "WRIST"):
+            k = truth.marker_names.index(f"{side}_{joint}")
+            d = np.linalg.norm(truth.marker_centres[:, k] - truth.joints[f"{side}_{joint}"], axis=1)
+            assert np.all(d > max(FOREARM_SEMI_AXES) + 0.02)
+            assert np.all(d < 0.08)  # a few centimetres off the joint centre, not floating away
+
+
+def test_hidden_marker_and_sensor_effects(tmp_path):
+    path = make_recording(tmp_path, "hide", frames=8, hide=[{"marker": "L_WRIST", "start": 2, "stop": 5}],
+                          **{"sensor.gain_amplitude": 0.3})
+    truth = SynthTruth(path)
+    k = truth.marker_names.index("L_WRIST")
+    assert list(truth.marker_n_px[:, k] == 0) == [False, False, True, True, True, False, False, False]
+    rec = open_recording(path)
+    frames = list(rec)
+    # Lighting: gain 1 + 0.3 sin(2 pi t / T) -> brightest near a quarter of the sequence.
+    means = [f.color.mean() for f in frames]
+    assert means[2] > means[0] * 1.15 and means[6] < means[0] * 0.85
+    # Depth noise sigma = k z^2 on the wall (2.75 m): about 11 mm.
+    wall = truth.primitive_names.index("wall") + 1
+    labels = truth.labels(3)
+    err = (frames[3].depth - truth.depth(3))[(labels == wall) & np.isfinite(frames[3].depth)]
+    z = np.nanmedian(truth.depth(3)[labels == wall])
+    assert np.std(err) == pytest.approx(0.0015 * z * z, rel=0.1)
+    # Invalid depth at discontinuities: around each marker's silhouette.
+    assert np.isnan(frames[0].depth).mean() > 0.005
+
+
+def test_csv_motion_reproduces_twist(tmp_path):
+    cfg = load_synth_config(None, frames=20)
+    motion = build_motion(cfg)
+    arm = motion.arm("R")
+    twist = np.cumsum(arm.twist_increments_deg())
+    rows = []
+    for t in range(motion.n_frames):
+        row = {"time_s": t / motion.fps}
+        for j, arr in (("SHOULDER", arm.shoulder), ("ELBOW", arm.elbow), ("WRIST", arm.wrist)):
+            row.update({f"R_{j}_{a}": arr[t, i] for i, a in enumerate("xyz")})
+        row["R_TWIST_deg"] = twist[t]
+        rows.append(row)
+    path = tmp_path / "motion.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    out = make_recording(tmp_path, "csv", frames=20, motion="csv", motion_file=str(path))
+    truth = SynthTruth(out)
+    np.testing.assert_allclose(truth.twist_deg("R_FOREARM"), twist, atol=1e-6)
+    assert "L_WRIST" not in truth.marker_names  # only the arm given in the CSV is rendered
+
+
+def test_csv_motion_bad_input(tmp_path):
+    path = tmp_path / "m.csv"
+    path.write_text("time_s,R_SHOULDER_x\n0,1\n")
+    with pytest.raises(InputError, match="side R is incomplete"):
+        synthesize(tmp_path / "out", load_synth_config(None, motion="csv", motion_file=str(path)))
+    assert not (tmp_path / "out").exists()
+
+
+def test_motion_from_real_mocap_has_rigid_segments_and_twist():
+    c3d = shared_data("mocap", "kinematics_tennis_serve.c3d")
+    motion = motion_from_c3d(c3d, 60.0, start_s=0.0, duration_s=8.0)
+    assert motion.n_frames == 481
+    arm = motion.arm("R")
+    for a, b in ((arm.shoulder, arm.elbow), (arm.elbow, arm.wrist)):
+        lengths = np.linalg.norm(b - a, axis=1)
+        assert lengths.std() < 1e-6 and 0.15 < lengths.mean() < 0.45
+    rates = np.abs(arm.twist_increments_deg()) * 60.0
+    assert rates.max() > 200.0  # a serve: several hundred degrees per second of forearm rotation
+    assert np.all(arm.elbow[:, 2] > 0.5)  # in front of the camera
+
+
+def test_bad_synth_config(tmp_path):
+    with pytest.raises(InputError, match="frames: must be positive"):
+        load_synth_config(None, frames=0)
+    cfg = tmp_path / "s.toml"
+    cfg.write_text("frames = 10\n[sensor]\ndepth_noise = 0.1\n")
+    with pytest.raises(InputError, match=r"s.toml: sensor.depth_noise: unknown key|unknown key 'depth_noise'"):
+        load_synth_config(cfg)
+    with pytest.raises(InputError, match="unknown marker 'R_NOSE'"):
+        synthesize(tmp_path / "o", load_synth_config(None, frames=2, hide=[{"marker": "R_NOSE", "start": 0,
+                                                                             "stop": 1}]))
