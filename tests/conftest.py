@@ -37,3 +37,17 @@ def short_recording(tmp_path_factory) -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def marker_recording(tmp_path_factory) -> Path:
+    """45 frames, R_WRIST hidden in frames 15..24, lighting +-30 %, depth noise 0.0015 z^2."""
+    return make_recording(tmp_path_factory.mktemp("synth"), "markers", frames=45,
+                          hide=[{"marker": "R_WRIST", "start": 15, "stop": 25}])
+
+
+@pytest.fixture(scope="session")
+def crossing_recording(tmp_path_factory) -> Path:
+    """Same three colours on both arms; the wrists pass within a marker diameter of each other."""
+    return make_recording(tmp_path_factory.mktemp("synth"), "crossing", frames=40, motion="crossing",
+                          marker_palette="shared")

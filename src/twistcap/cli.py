@@ -95,6 +95,54 @@ def cmd_synth(args) -> int:
     return 0
 
 
+# --- track / pick-colors -----------------------------------------------------------------------------
+def _load_session(args):
+    from .config import load_session_config
+
+    return load_session_config(args.config)
+
+
+def cmd_track(args) -> int:
+    from ._progress import Progress
+    from .pipeline import track
+
+    config = _load_session(args)
+    recording = _open(args)
+    progress = Progress("tracking", len(recording))
+    session = track(recording, config, args.out, baseline=args.baseline, progress=progress)
+    progress.close()
+    quality = session["quality"]["markers"]
+    worst = min(quality.items(), key=lambda kv: kv[1]["tracked_fraction"])
+    print(f"tracked {session['frames_processed']} frames at {session['timing']['frames_per_second']} frames/s; "
+          f"lowest detection: {worst[0]} {100 * worst[1]['tracked_fraction']:.1f} %; wrote {args.out}/markers.csv")
+    return 0
+
+
+def cmd_pick_colors(args) -> int:
+    from .io.atomic import atomic_file
+    from .io.images import read_color
+    from .markers.pick import find_color_blobs, propose_markers, starter_config
+
+    if args.recording.is_file():
+        color, source = read_color(args.recording), str(args.recording)
+    else:
+        recording = _open(args)
+        if not 0 <= args.frame < len(recording):
+            raise InputError(f"--frame {args.frame}: recording has frames 0..{len(recording) - 1}")
+        color, source = recording.read(args.frame).color, f"{args.recording} frame {args.frame}"
+    entries = propose_markers(find_color_blobs(color, min_saturation=args.min_saturation))
+    if not entries:
+        raise InputError(f"{source}: no saturated blobs found (try --min-saturation lower than {args.min_saturation})")
+    text = starter_config(entries, source)
+    if args.out:
+        with atomic_file(args.out) as handle:
+            handle.write(text)
+        print(f"wrote {len(entries)} markers to {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twistcap", formatter_class=_formatter,
                      description="Motion capture from one RGB-D or stereo camera: colour markers, joint "
@@ -120,7 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int)
     p.add_argument("--fps", type=float)
     p.add_argument("--seed", type=int)
-    p.add_argument("--motion", choices=["parametric", "csv", "c3d"])
+    p.add_argument("--motion", choices=["parametric", "crossing", "csv", "c3d"],
+                   help="parametric arm swing, arms crossing in front of the body, or a file")
     p.add_argument("--motion-file", type=Path, help="CSV of joint centres and twist, or a C3D mocap file")
     p.add_argument("--c3d-start", type=float, help="seconds into the C3D file to start from")
     p.add_argument("--palette", choices=["distinct", "shared"], help="six colours, or the same three on both arms")
@@ -134,6 +183,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baseline", type=float, help="stereo baseline in metres (default 0.12)")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_synth)
+
+    p = _command(sub, "track", "Track the colour markers of a recording; write markers.csv and session.json.",
+                 "twistcap track rec --config rec/markers.toml --out results")
+    _add_recording_options(p)
+    p.add_argument("--config", type=Path, required=True, help="marker configuration (TOML)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--baseline", action="store_true", help="full-frame detection without prediction (for comparison)")
+    p.set_defaults(func=cmd_track)
+
+    p = _command(sub, "pick-colors", "Propose HSV ranges for the saturated blobs of one frame (starter config).",
+                 "twistcap pick-colors rec --frame 0 --out markers.toml")
+    _add_recording_options(p)
+    p.add_argument("--frame", type=int, default=0, help="frame position to analyse (default 0)")
+    p.add_argument("--min-saturation", type=int, default=110, help="saturation a marker pixel must reach (0-255)")
+    p.add_argument("--out", type=Path, help="write the TOML here instead of printing it")
+    p.set_defaults(func=cmd_pick_colors)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

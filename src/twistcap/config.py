@@ -94,7 +94,7 @@ class SynthConfig:
     height: int = 480
     focal_px: float = 525.0
     seed: int = 0
-    motion: Literal["parametric", "csv", "c3d"] = "parametric"
+    motion: Literal["parametric", "crossing", "csv", "c3d"] = "parametric"
     motion_file: str = ""
     c3d_start_s: float = 0.0
     c3d_up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+z"
@@ -118,11 +118,131 @@ class SynthConfig:
             raise InputError(f"motion = {self.motion!r} needs motion_file")
 
 
+# --- markers, links and the tracker ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One colour marker: OpenCV HSV range (H 0..179, S and V 0..255; low H > high H wraps through red)."""
+
+    name: str
+    hsv_low: tuple[int, int, int]
+    hsv_high: tuple[int, int, int]
+    initial_px: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise InputError("marker name must not be empty")
+        for label, value, top in (("H", 0, 179), ("S", 1, 255), ("V", 2, 255)):
+            for which, rng in (("hsv_low", self.hsv_low), ("hsv_high", self.hsv_high)):
+                if not 0 <= rng[value] <= top:
+                    raise InputError(f"marker {self.name}: {which} {label} = {rng[value]} outside 0..{top}")
+        for label, i in (("S", 1), ("V", 2)):
+            if self.hsv_low[i] > self.hsv_high[i]:
+                raise InputError(f"marker {self.name}: empty {label} range "
+                                 f"({self.hsv_low[i]} > {self.hsv_high[i]}); only hue may wrap")
+        if self.hsv_low[0] == (self.hsv_high[0] + 1) % 180:
+            raise InputError(f"marker {self.name}: hue range covers every hue; narrow it")
+
+    @property
+    def hue_wraps(self) -> bool:
+        return self.hsv_low[0] > self.hsv_high[0]
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """A segment between two markers; ``twist = true`` measures rotation about it."""
+
+    name: str
+    from_: str = field(metadata={"key": "from"})
+    to: str
+    twist: bool = False
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Search windows, prediction, adaptive thresholds and centroid options of the marker tracker."""
+
+    min_px: int = 8  # smallest blob accepted as a marker
+    window_radius_factor: float = 1.6  # window half-size = factor * apparent radius + speed + margin
+    window_margin_px: int = 5
+    speed_factor: float = 1.0  # extra half-size per pixel/frame of predicted motion
+    lost_growth_px: int = 30  # half-size added per frame lost (up to the whole image)
+    alpha: float = 1.0  # alpha-beta filter gains (image and 3D)
+    beta: float = 0.6
+    depth_gate_m: float = 0.25  # reject blobs this far in depth from the 3D prediction
+    depth_outlier_m: float = 0.03  # reject blob points this far from the median depth
+    adapt_rate: float = 0.5  # re-centre the HSV range this fraction of the way to the blob mean
+    adapt_max_shift: tuple[int, int, int] = (6, 50, 70)  # bound on the drift of the range centre (H, S, V)
+    init_max_distance_px: float = 60.0  # initial_px hint: nearest blob within this distance
+    full_frame: bool = False  # baseline: threshold and label the whole image, no prediction
+
+    def __post_init__(self) -> None:
+        _positive(self, "min_px", "window_radius_factor", "depth_outlier_m", "init_max_distance_px")
+        if not 0 <= self.adapt_rate <= 1:
+            raise InputError(f"tracker.adapt_rate: must be within 0..1, got {self.adapt_rate}")
+        if not (0 < self.alpha <= 1 and 0 <= self.beta <= 2):
+            raise InputError("tracker.alpha must be in (0, 1] and tracker.beta in [0, 2]")
+
+
 def _positive(obj: object, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         if not value > 0:
             raise InputError(f"{name}: must be positive, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """``markers.toml``: markers, links and the per-stage settings (each table optional)."""
+
+    marker: tuple[MarkerSpec, ...]
+    link: tuple[LinkSpec, ...] = ()
+    marker_radius_m: float | None = None
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self) -> None:
+        if not self.marker:
+            raise InputError("at least one [[marker]] is needed")
+        names = [m.name for m in self.marker]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise InputError(f"marker {dupes[0]!r} is defined twice")
+        if self.marker_radius_m is not None and not 0 < self.marker_radius_m < 0.5:
+            raise InputError(f"marker_radius_m: must be between 0 and 0.5 m, got {self.marker_radius_m}")
+        links = [link.name for link in self.link]
+        for link in self.link:
+            if links.count(link.name) > 1:
+                raise InputError(f"link {link.name!r} is defined twice")
+            for end in (link.from_, link.to):
+                if end not in names:
+                    raise InputError(f"link {link.name}: unknown marker {end!r} (markers: {', '.join(names)})")
+            if link.from_ == link.to:
+                raise InputError(f"link {link.name}: from and to are the same marker")
+
+    @property
+    def marker_names(self) -> list[str]:
+        return [m.name for m in self.marker]
+
+    @property
+    def twist_links(self) -> list[LinkSpec]:
+        return [link for link in self.link if link.twist]
+
+
+def load_session_config(path: str | Path, **overrides) -> SessionConfig:
+    """Load ``markers.toml``; errors name the file and the key."""
+    data = load_toml(path)
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        target = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            target = target.setdefault(part, {})
+        target[parts[-1]] = value
+    if "marker" not in data:
+        raise InputError(f"{path}: no [[marker]] table")
+    return from_dict(SessionConfig, data, f"{path}:")
 
 
 def load_toml(path: str | Path) -> dict:
@@ -153,5 +273,6 @@ def load_synth_config(path: str | Path | None = None, **overrides) -> SynthConfi
     return from_dict(SynthConfig, data, f"{path or 'synth config'}:")
 
 
-__all__ = ["HideSpan", "MarkerColor", "ParametricMotion", "SensorConfig", "SynthConfig", "load_synth_config",
-           "load_toml", "to_dict", "to_toml"]
+__all__ = ["HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
+           "SynthConfig", "TrackerConfig", "load_session_config", "load_synth_config", "load_toml", "to_dict",
+           "to_toml"]

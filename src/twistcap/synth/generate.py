@@ -14,7 +14,7 @@ from ..calib.camera import project, ray_map
 from ..errors import InputError
 from ..io.twistcap_layout import RecordingWriter
 from ..types import CameraModel
-from .motion import SceneMotion, motion_from_c3d, motion_from_csv, parametric_motion
+from .motion import SceneMotion, crossing_motion, motion_from_c3d, motion_from_csv, parametric_motion
 from .render import render
 from .scene import SceneModel
 from .sensor import NoiseBank, lighting_gain, noisy_color, noisy_depth, to_depth_units
@@ -31,6 +31,8 @@ def build_motion(config) -> SceneMotion:
     """The SceneMotion a SynthConfig asks for."""
     if config.motion == "parametric":
         return parametric_motion(config.parametric, config.frames, config.fps)
+    if config.motion == "crossing":
+        return crossing_motion(config.parametric, config.frames, config.fps)
     if config.motion == "csv":
         motion = motion_from_csv(config.motion_file, config.fps)
     else:

@@ -121,6 +121,45 @@ def parametric_motion(config, n_frames: int, fps: float) -> SceneMotion:
     return SceneMotion(fps, tuple(arms), origin, torso)
 
 
+def _elbow_ik(shoulder: np.ndarray, wrist: np.ndarray, upper: float, fore: float, pole: np.ndarray) -> np.ndarray:
+    """Elbow (T, 3) for given shoulder and wrist: the two-bone solution bending towards ``pole``."""
+    d = wrist - shoulder
+    dist = np.clip(np.linalg.norm(d, axis=1), 1e-6, 0.999 * (upper + fore))
+    w = d / np.linalg.norm(d, axis=1, keepdims=True)
+    cos_a = np.clip((upper**2 + dist**2 - fore**2) / (2 * upper * dist), -1, 1)
+    n = pole - np.sum(pole * w, axis=1, keepdims=True) * w
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    return shoulder + upper * (cos_a[:, None] * w + np.sqrt(1 - cos_a**2)[:, None] * n)
+
+
+def crossing_motion(config, n_frames: int, fps: float) -> SceneMotion:
+    """Both forearms sweep across the body in antiphase, so the wrists (and their markers) pass close to
+    each other: the right arm lower and nearer the camera. Built to test identities of markers that
+    share a colour. ``config`` is a :class:`twistcap.config.ParametricMotion` (distances, twist);
+    the sweep uses its ``shoulder_hz`` as the crossing frequency."""
+    c = config
+    t = np.arange(n_frames) / fps
+    origin = np.tile([0.0, c.shoulder_height_m, c.distance_m], (n_frames, 1))
+    torso = np.tile(_FACING, (n_frames, 1, 1))
+    left, up, forward = _FACING[:, 0], _FACING[:, 1], _FACING[:, 2]
+    arms = []
+    sweep = np.sin(2 * np.pi * c.shoulder_hz * t)
+    for side, sign in (("R", 1.0), ("L", -1.0)):
+        shoulder = origin - sign * c.shoulder_half_width_m * left
+        lateral = -sign * 0.33 + sign * 0.43 * (0.5 + 0.5 * sweep)  # from outside to across the midline
+        height = 0.17 if side == "R" else 0.12  # metres below the shoulders
+        reach = 0.30 if side == "R" else 0.24  # metres in front of the shoulders
+        wrist = origin + lateral[:, None] * left - height * up + reach * forward
+        pole = np.tile(-up - sign * 0.6 * left, (n_frames, 1))
+        elbow = _elbow_ik(shoulder, wrist, c.upper_arm_length_m, c.forearm_length_m, pole)
+        fore_dir = normalize(wrist - elbow)
+        twist = c.twist_amplitude_deg * np.sin(2 * np.pi * c.twist_hz * t + (0.0 if side == "R" else 1.3))
+        carried = transport(fore_dir, np.cross(fore_dir[0], up))
+        ref = np.einsum("tij,tj->ti", _rot(fore_dir, twist - twist[0]), carried)
+        arms.append(ArmTrajectory(side, shoulder, elbow, wrist, ref))
+    return SceneMotion(fps, tuple(arms), origin, torso)
+
+
 def motion_from_csv(path: str | Path, fps: float) -> SceneMotion:
     """Motion from a CSV with columns ``time_s`` and, per side S in {R, L}, ``S_SHOULDER_x/y/z``,
     ``S_ELBOW_x/y/z``, ``S_WRIST_x/y/z`` (metres, camera frame) and ``S_TWIST_deg`` (cumulative twist).

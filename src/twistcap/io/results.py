@@ -1,0 +1,126 @@
+"""Result files of a session: markers.csv, twist.csv, session.json (formats in docs/formats.md)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import IO, Any, Iterator
+
+import numpy as np
+
+from ..errors import InputError
+from ..types import MarkerObservation
+
+MARKER_COLUMNS = ["frame", "time_s", "marker", "x_m", "y_m", "z_m", "u_px", "v_px", "n_px", "state"]
+TWIST_COLUMNS = ["frame", "time_s", "link", "direction", "twist_rate_deg_per_frame", "twist_deg", "n_flows",
+                 "confidence"]
+
+
+def _num(value: float, digits: int) -> str:
+    return "" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+class MarkerCsvWriter:
+    """Streams markers.csv rows (one per frame and marker); coordinates empty when lost."""
+
+    def __init__(self, handle: IO[str]) -> None:
+        self.writer = csv.writer(handle, lineterminator="\n")
+        self.writer.writerow(MARKER_COLUMNS)
+
+    def write(self, frame: int, time_s: float, observations: list[MarkerObservation]) -> None:
+        for o in observations:
+            x, y, z = (float(v) for v in o.position)
+            u, v = (float(c) for c in o.pixel)
+            tracked = o.state == "tracked"
+            self.writer.writerow([frame, f"{time_s:.6f}", o.name, _num(x, 6) if tracked else "",
+                                  _num(y, 6) if tracked else "", _num(z, 6) if tracked else "",
+                                  _num(u, 2) if tracked else "", _num(v, 2) if tracked else "",
+                                  o.n_px if tracked else 0, o.state])
+
+
+class TwistCsvWriter:
+    def __init__(self, handle: IO[str]) -> None:
+        self.writer = csv.writer(handle, lineterminator="\n")
+        self.writer.writerow(TWIST_COLUMNS)
+
+    def write(self, frame: int, time_s: float, link: str, direction: int, rate_deg: float, twist_deg: float,
+              n_flows: int, confidence: float) -> None:
+        self.writer.writerow([frame, f"{time_s:.6f}", link, int(direction), _num(rate_deg, 4), _num(twist_deg, 4),
+                              int(n_flows), _num(confidence, 3)])
+
+
+def read_markers_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, np.ndarray]]:
+    """Read markers.csv into arrays.
+
+    Returns
+    -------
+    frames : (T,) int
+    times : (T,) float seconds
+    names : list of N marker names (first-appearance order)
+    data : dict with ``positions`` (T, N, 3) metres (NaN when lost), ``pixels`` (T, N, 2), ``n_px`` (T, N),
+        ``tracked`` (T, N) bool
+    """
+    path = Path(path)
+    try:
+        with open(path, newline="") as handle:
+            reader = csv.DictReader(handle)
+            if reader.fieldnames is None or [f for f in MARKER_COLUMNS if f not in reader.fieldnames]:
+                raise InputError(f"{path}: not a markers.csv (expected columns {', '.join(MARKER_COLUMNS)})")
+            rows = list(reader)
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    names: list[str] = []
+    frames: list[int] = []
+    for r in rows:
+        if r["marker"] not in names:
+            names.append(r["marker"])
+        f = int(r["frame"])
+        if not frames or frames[-1] != f:
+            frames.append(f)
+    index = {f: i for i, f in enumerate(frames)}
+    col = {n: k for k, n in enumerate(names)}
+    T, N = len(frames), len(names)
+    pos = np.full((T, N, 3), np.nan)
+    pix = np.full((T, N, 2), np.nan)
+    npx = np.zeros((T, N), dtype=np.int64)
+    tracked = np.zeros((T, N), dtype=bool)
+    times = np.zeros(T)
+    for lineno, r in enumerate(rows, start=2):
+        i, k = index[int(r["frame"])], col[r["marker"]]
+        times[i] = float(r["time_s"])
+        if r["state"] == "tracked":
+            try:
+                pos[i, k] = [float(r["x_m"]), float(r["y_m"]), float(r["z_m"])]
+                pix[i, k] = [float(r["u_px"]), float(r["v_px"])]
+            except ValueError:
+                raise InputError(f"{path}:{lineno}: tracked row without coordinates") from None
+            npx[i, k] = int(r["n_px"])
+            tracked[i, k] = True
+    return np.array(frames), times, names, {"positions": pos, "pixels": pix, "n_px": npx, "tracked": tracked}
+
+
+def write_session(path: Path, data: dict[str, Any]) -> None:
+    from .atomic import atomic_file
+
+    with atomic_file(path) as handle:
+        json.dump(data, handle, indent=2, default=_json_default)
+        handle.write("\n")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def iter_rows(path: Path) -> Iterator[dict[str, str]]:
+    with open(path, newline="") as handle:
+        yield from csv.DictReader(handle)

@@ -1,0 +1,89 @@
+"""3D marker position from the points of its blob.
+
+A sphere's visible points lie on the cap facing the camera, in front of its centre. For a whole,
+unoccluded blob seen from afar, the pixel-averaged centroid sits 2R/3 in front of the centre: pixels
+sample the projected disc uniformly, and the cap's depth above the centre at disc radius rho is
+sqrt(R^2 - rho^2), whose mean over the disc is (1 / (pi R^2)) * int_0^R sqrt(R^2 - rho^2) 2 pi rho drho
+= 2R/3. That is 13.3 mm for a 2 cm marker. Rim pixels lost to invalid depth or occlusion change the
+offset (dropping the rim, the oldest points on the cap, moves the mean forward), so instead of a
+fixed shift we fit a sphere of the known radius to the points that are there, starting from the
+centroid moved back by 2R/3 along its viewing ray.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _median(x: np.ndarray) -> float:
+    """Upper median of a non-empty 1-D array (np.partition: ~10x faster than np.median on blob sizes)."""
+    k = len(x) // 2
+    return float(np.partition(x, k)[k])
+
+
+def _solve3(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Solve a symmetric 3x3 system by cofactors (np.linalg.solve costs more than the fit on 3x3)."""
+    (a, b_, c), (_, d, e), (_, _, f) = A.tolist()
+    co = (d * f - e * e, c * e - b_ * f, b_ * e - c * d, a * f - c * c, b_ * c - a * e, a * d - b_ * b_)
+    det = a * co[0] + b_ * co[1] + c * co[2]
+    if abs(det) < 1e-18:
+        return None
+    x, y, z = b.tolist()
+    return np.array([co[0] * x + co[1] * y + co[2] * z, co[1] * x + co[3] * y + co[4] * z,
+                     co[2] * x + co[4] * y + co[5] * z]) / det
+
+
+def robust_points(points: np.ndarray, outlier_m: float) -> np.ndarray:
+    """Valid rows of (N, 3) ``points`` within ``outlier_m`` of the median depth."""
+    z = points[:, 2]
+    valid = z == z  # not NaN
+    if not valid.all():
+        points = points[valid]
+        z = points[:, 2]
+    if len(z) < 3:
+        return points
+    keep = np.abs(z - _median(z)) <= outlier_m
+    return points if keep.all() else points[keep]
+
+
+def fit_sphere_known_radius(points: np.ndarray, radius: float, initial: np.ndarray, *,
+                            iterations: int = 3) -> np.ndarray:
+    """Centre of the sphere of ``radius`` that best fits (N, 3) ``points`` (Gauss-Newton on the
+    distances |p - c| - R), from ``initial``. Points far off the fitted sphere (flying pixels at the
+    rim) are dropped after the first step."""
+    c = np.asarray(initial, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    for it in range(iterations):
+        d = p - c
+        dist = np.sqrt((d * d).sum(axis=1))
+        np.maximum(dist, 1e-9, out=dist)
+        u = d / dist[:, None]
+        r = dist - radius
+        if it == 0 and len(p) > 12:
+            dev = np.abs(r - _median(r))
+            keep = dev <= max(4.0 * 1.4826 * _median(dev), 0.002)
+            if not keep.all() and keep.sum() >= 6:
+                u, r, p = u[keep], r[keep], p[keep]
+        step = _solve3(u.T @ u, u.T @ r)
+        if step is None:
+            break
+        c = c + step
+        if float(step @ step) < 1e-14:
+            break
+    return c
+
+
+def marker_position(points: np.ndarray, *, radius_m: float | None = None, outlier_m: float = 0.03) -> np.ndarray:
+    """Marker centre (3,) in metres from the (N, 3) points of its blob; NaN when no point is valid.
+
+    Without ``radius_m`` this is the paper's mean of the blob's 3D points, M = (1/S) sum m_ij (after
+    rejecting points far from the median depth); with it, the surface bias is corrected (module doc).
+    """
+    pts = robust_points(points, outlier_m)
+    if len(pts) == 0:
+        return np.full(3, np.nan)
+    mean = pts.sum(axis=0, dtype=np.float64) / len(pts)
+    if radius_m is None or len(pts) < 6:
+        return mean
+    ray = mean / float(np.sqrt(mean @ mean))
+    return fit_sphere_known_radius(pts, radius_m, mean + (2.0 * radius_m / 3.0) * ray)

@@ -1,0 +1,160 @@
+"""The marker tracker on synthetic recordings with known marker centres."""
+
+import warnings
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from twistcap import InputError
+from twistcap.config import load_session_config
+from twistcap.errors import TwistcapWarning
+from twistcap.io import open_recording
+from twistcap.markers import FullFrameDetector, MarkerTracker
+from twistcap.synth import SynthTruth
+
+
+def run_tracker(path, cls=MarkerTracker, **changes):
+    rec, truth = open_recording(path), SynthTruth(path)
+    config = replace(load_session_config(path / "markers.toml"), **changes)
+    tracker = cls(config, rec.camera)
+    obs = [tracker.update(frame) for frame in rec]
+    pos = np.array([[o.position for o in frame] for frame in obs])
+    tracked = np.array([[o.tracked for o in frame] for frame in obs])
+    return tracker, truth, pos, tracked
+
+
+def test_positions_within_a_millimetre(marker_recording):
+    _, truth, pos, tracked = run_tracker(marker_recording)
+    visible = truth.marker_n_px >= 15
+    assert tracked[visible].mean() >= 0.99
+    err = np.linalg.norm(pos - truth.marker_centres, axis=2)[tracked]
+    assert np.sqrt(np.mean(err**2)) < 0.001
+    # The surface centroid without the bias correction is off by about 2R/3.
+    _, _, raw, raw_tracked = run_tracker(marker_recording, marker_radius_m=None)
+    raw_err = np.linalg.norm(raw - truth.marker_centres, axis=2)[raw_tracked]
+    assert 0.011 < np.median(raw_err) < 0.016
+
+
+def test_hidden_marker_is_lost_then_reacquired(marker_recording):
+    tracker, truth, pos, tracked = run_tracker(marker_recording)
+    k = truth.marker_names.index("R_WRIST")
+    assert not tracked[15:25, k].any()
+    assert np.isnan(pos[15:25, k]).all()  # never invented
+    first_visible = 25
+    assert tracked[first_visible:first_visible + 2, k].any()  # re-acquired within 2 frames
+    assert tracked[first_visible + 2:, k].all()
+
+
+def test_window_grows_while_lost(marker_recording):
+    rec = open_recording(marker_recording)
+    tracker = MarkerTracker(load_session_config(marker_recording / "markers.toml"), rec.camera)
+    sizes = []
+    for i, frame in enumerate(rec.frames(0, 24)):
+        tracker.update(frame)
+        u0, u1, v0, v1 = tracker._window(tracker.states[2])  # R_WRIST
+        sizes.append((u1 - u0) * (v1 - v0))
+    lost = sizes[15:24]
+    assert all(b > a for a, b in zip(lost, lost[1:])) and lost[-1] > 10 * sizes[10]
+
+
+def test_same_colour_on_both_arms_keeps_identities(crossing_recording):
+    _, truth, pos, tracked = run_tracker(crossing_recording)
+    centres = truth.marker_centres
+    d = np.linalg.norm(pos[:, :, None, :] - centres[:, None, :, :], axis=3)  # (T, est, true)
+    nearest = np.argmin(np.where(np.isnan(d), np.inf, d), axis=2)
+    own = np.arange(len(truth.marker_names))[None, :]
+    assert (nearest == own)[tracked].all()
+    visible = truth.marker_n_px >= 15
+    assert tracked[visible].mean() >= 0.99
+    # The wrists really come close: within three marker radii.
+    k1, k2 = truth.marker_names.index("R_WRIST"), truth.marker_names.index("L_WRIST")
+    assert np.linalg.norm(centres[:, k1] - centres[:, k2], axis=1).min() < 0.075
+
+
+def test_full_frame_baseline_swaps_shared_colours(crossing_recording):
+    # Without prediction, left-to-right order mislabels the wrists once they have crossed.
+    _, truth, pos, tracked = run_tracker(crossing_recording, FullFrameDetector)
+    d = np.linalg.norm(pos[:, :, None, :] - truth.marker_centres[:, None, :, :], axis=3)
+    nearest = np.argmin(np.where(np.isnan(d), np.inf, d), axis=2)
+    assert (nearest != np.arange(6)[None, :])[tracked].sum() > 0
+
+
+def test_adaptive_thresholds_follow_lighting_change(marker_recording):
+    # V ranges fitted tightly to the first frame: the brightest 40 % of each marker's pixels.
+    base = load_session_config(marker_recording / "markers.toml")
+    rec, truth = open_recording(marker_recording), SynthTruth(marker_recording)
+    hsv0 = cv2.cvtColor(np.ascontiguousarray(rec.read(0).color), cv2.COLOR_RGB2HSV)
+    labels = truth.labels(0)
+    narrow = []
+    for m in base.marker:
+        v_low = int(np.percentile(hsv0[labels == truth.primitive_names.index(m.name) + 1][:, 2], 60))
+        narrow.append(replace(m, hsv_low=(m.hsv_low[0], m.hsv_low[1], v_low)))
+    detected = {}
+    for rate in (0.0, 0.5):
+        config = replace(base, marker=tuple(narrow), tracker=replace(base.tracker, adapt_rate=rate))
+        tracker = MarkerTracker(config, rec.camera)
+        detected[rate] = np.array([[o.tracked for o in tracker.update(f)] for f in rec])
+    # Gain 1 + 0.3 sin(2 pi t / T) falls to 0.7 near frame 34: fixed thresholds lose the markers.
+    dark = slice(30, 40)
+    visible = truth.marker_n_px[dark] >= 15
+    assert detected[0.5][dark][visible].mean() > 0.95
+    assert detected[0.0][dark][visible].mean() < 0.5
+
+
+def test_shared_colours_without_hints_need_matching_blob_count(crossing_recording, tmp_path):
+    text = (crossing_recording / "markers.toml").read_text()
+    lines = [line for line in text.splitlines() if not line.startswith("initial_px")]
+    cfg_path = tmp_path / "m.toml"
+    cfg_path.write_text("\n".join(lines))
+    config = load_session_config(cfg_path)
+    rec = open_recording(crossing_recording)
+    # Left-to-right rule: works when each colour shows exactly one blob per arm.
+    tracker = MarkerTracker(config, rec.camera)
+    obs = tracker.update(rec.read(0))
+    truth = SynthTruth(crossing_recording)
+    for k, o in enumerate(obs):
+        assert np.linalg.norm(o.position - truth.marker_centres[0, k]) < 0.005
+    # A third yellow blob (a stray sticker) makes the rule ambiguous: a clear error.
+    frame = rec.read(0)
+    color = frame.color.copy()
+    color[5:25, 5:25] = frame.color[int(obs[2].pixel[1]), int(obs[2].pixel[0])]
+    from twistcap import Frame
+
+    with pytest.raises(InputError, match="share a colour: expected 2 blobs in the first frame, found 3"):
+        MarkerTracker(config, rec.camera).update(Frame(0, 0.0, color, frame.points))
+
+
+def test_marker_never_seen_warns_and_stays_lost(marker_recording, tmp_path):
+    text = (marker_recording / "markers.toml").read_text()
+    text += '\n[[marker]]\nname = "PURPLE"\nhsv_low = [135, 250, 250]\nhsv_high = [136, 255, 255]\n'
+    (tmp_path / "m.toml").write_text(text)
+    config = load_session_config(tmp_path / "m.toml")
+    rec = open_recording(marker_recording)
+    tracker = MarkerTracker(config, rec.camera)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        obs = tracker.update(rec.read(0))
+    assert any(issubclass(w.category, TwistcapWarning) and "PURPLE" in str(w.message) for w in caught)
+    assert obs[-1].state == "lost" and np.isnan(obs[-1].position).all()
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 90, 255]\n', "empty S range"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [200, 255, 255]\n', "hsv_high H = 200 outside"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\n'
+     '[[link]]\nname = "L"\nfrom = "A"\nto = "B"\n', "link L: unknown marker 'B'"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\ncolour = "red"\n',
+     "unknown key 'colour'"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100]\nhsv_high = [20, 255, 255]\n', "expected a list of 3 values"),
+    ('[tracker]\nmin_px = 5\n', "no \\[\\[marker\\]\\] table"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\n[tracker]\nadapt_rate = 2.0\n',
+     "adapt_rate"),
+])
+def test_bad_marker_config(tmp_path, body, message):
+    path = tmp_path / "markers.toml"
+    path.write_text(body)
+    with pytest.raises(InputError, match=message) as info:
+        load_session_config(path)
+    assert "markers.toml" in str(info.value)
