@@ -192,6 +192,58 @@ def _positive(obj: object, *names: str) -> None:
             raise InputError(f"{name}: must be positive, got {value!r}")
 
 
+# --- invisible markers: HCH features and 3D flow ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HCHConfig:
+    """Height-colour histogram of a surface point's neighbourhood (see twistcap.flow.hch)."""
+
+    radius_m: float = 0.012  # neighbourhood N(p): valid points within this 3D distance of p
+    rings: int = 2  # radial rings of equal area, each with its own histograms
+    height_bins: int = 5
+    height_range_m: float = 0.003  # heights above the tangent plane, clipped to +- this
+    color_space: Literal["lab", "hsv"] = "lab"  # lab: relative L, a*, b*; hsv: relative V, hue, saturation
+    lightness_bins: int = 6
+    lightness_range: float = 0.45  # relative lightness L / mean(L over N(p)) in 1 +- this
+    chroma_bins: int = 4  # per chromatic channel (a*, b*) or hue / saturation
+    chroma_range: float = 24.0  # a*, b* within 128 +- this (OpenCV 8-bit Lab); hsv: saturation 0..this*4
+    height_weight: float = 0.5  # weight of the height histograms against the colour histograms
+    distance: Literal["chi2", "bhattacharyya", "intersection"] = "chi2"
+    min_points: int = 12  # fewer valid neighbours: no descriptor
+
+    def __post_init__(self) -> None:
+        _positive(self, "radius_m", "rings", "height_bins", "height_range_m", "lightness_bins", "lightness_range",
+                  "chroma_bins", "chroma_range", "min_points")
+        if self.rings > 4:
+            raise InputError(f"flow.hch.rings: at most 4, got {self.rings}")
+        if not 0 <= self.height_weight <= 10:
+            raise InputError(f"flow.hch.height_weight: must be within 0..10, got {self.height_weight}")
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """Sampling of invisible markers and their matching between frames."""
+
+    hch: HCHConfig = field(default_factory=HCHConfig)
+    spacing_px: int = 4  # minimum distance between invisible markers
+    max_markers: int = 300  # per region (link)
+    texture_quality: float = 0.02  # keep points whose texture score reaches this fraction of the best
+    search_radius_m: float = 0.012  # candidates within this 3D distance of the predicted position
+    coarse_step_px: int = 2  # grid step of the first search pass (then 1-pixel refinement)
+    ratio: float = 0.92  # HCH-only matches: best < ratio * runner-up away from the best
+    max_distance: float = 0.6  # reject matches whose histogram distance exceeds this
+    fb_tolerance_px: float = 1.0  # HCH-only matches: search back must return within this (0 disables)
+    refine: Literal["lk", "parabola", "none"] = "lk"  # below the grid: Lucas-Kanade, or the distance parabola
+    lk_fb_tolerance_px: float = 0.5  # Lucas-Kanade refinement: forward-backward error allowed
+    lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
+
+    def __post_init__(self) -> None:
+        _positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px")
+        if not 0 < self.ratio <= 1:
+            raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
+
+
 @dataclass(frozen=True)
 class SessionConfig:
     """``markers.toml``: markers, links and the per-stage settings (each table optional)."""
@@ -200,6 +252,7 @@ class SessionConfig:
     link: tuple[LinkSpec, ...] = ()
     marker_radius_m: float | None = None
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
 
     def __post_init__(self) -> None:
         if not self.marker:
@@ -273,6 +326,6 @@ def load_synth_config(path: str | Path | None = None, **overrides) -> SynthConfi
     return from_dict(SynthConfig, data, f"{path or 'synth config'}:")
 
 
-__all__ = ["HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
+__all__ = ["FlowConfig", "HCHConfig", "HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
            "SynthConfig", "TrackerConfig", "load_session_config", "load_synth_config", "load_toml", "to_dict",
            "to_toml"]

@@ -1,0 +1,42 @@
+"""Helpers shared by the benchmarks: cached synthetic recordings and result tables."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = Path(os.environ.get("TWISTCAP_BENCH_OUT", ROOT / "bench_out"))
+SHARED = Path(os.environ.get("TWISTCAP_SHARED_DATA", ROOT.parent / "shared" / "data"))
+
+
+def recording(name: str, **overrides) -> Path:
+    """A synthetic recording rendered once per distinct configuration (cached under bench_out/)."""
+    from twistcap.config import load_synth_config
+    from twistcap.synth import synthesize
+
+    key = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode()).hexdigest()[:10]
+    path = OUT / "recordings" / f"{name}-{key}"
+    if not (path / "truth" / "scene.npz").exists():
+        t0 = time.perf_counter()
+        synthesize(path, load_synth_config(None, **overrides), overwrite=True)
+        print(f"  rendered {path.name} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return path
+
+
+def save(name: str, results: dict) -> Path:
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / f"{name}.json"
+    path.write_text(json.dumps(results, indent=2, default=float) + "\n")
+    return path
+
+
+def table(rows: list[tuple], header: tuple) -> str:
+    cols = list(zip(header, *rows))
+    widths = [max(len(str(c)) for c in col) for col in cols]
+    line = lambda r: "| " + " | ".join(str(c).ljust(w) for c, w in zip(r, widths)) + " |"  # noqa: E731
+    return "\n".join([line(header), "|" + "|".join("-" * (w + 2) for w in widths) + "|"] + [line(r) for r in rows])

@@ -1,0 +1,249 @@
+"""3D flow of invisible markers: sample surface points, describe them by HCH, find them in the next frame.
+
+Matching searches, for each invisible marker of frame a, the surface points of frame b within a 3D search
+radius of its predicted position (unmoved by default; the twist stage predicts with the link's rigid motion
+and last twist rate). The best candidate minimises the histogram distance; a coarse grid is refined by
+one-pixel hill climbing and a parabola through the distances of the four neighbours. A match is rejected
+when it is not clearly better than the runner-up away from it (ratio test), when its distance is large, or
+when searching back from it in frame a does not return to the start (forward-backward check). Start and end
+3D points are where the viewing rays meet the planes fitted to the neighbourhoods, which averages the depth
+noise of some fifty points.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..calib.camera import normalized_coordinates, project
+from ..config import FlowConfig
+from ..errors import ShapeError
+from ..types import CameraModel, Flow3D
+from . import _kernels as K
+from .hch import FlowFrame, plane_point, total_weight
+
+
+def describe_pixels(ff: FlowFrame, pixels: np.ndarray) -> np.ndarray:
+    """Cache slots of integer ``pixels`` (M, 2) in ``ff`` (descriptors computed as needed)."""
+    cache = ff.cache
+    cache.reserve(len(pixels))
+    slots = np.empty(len(pixels), dtype=np.int64)
+    K.describe_many(ff.points, ff.colors, ff.fx, pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64),
+                    cache.params, cache.slots, cache.store, cache.planes, cache.ok, cache.count, slots)
+    return slots
+
+
+def _with_room(cache, run, estimate: int):
+    """Run a kernel call that fills ``cache``; if the cache ran full, grow it and run again (the
+    descriptors already computed stay cached, so the repeat only does the remainder)."""
+    cache.reserve(estimate)
+    while True:
+        result = run()
+        if not cache.full:
+            return result
+        cache.reserve(len(cache.store))
+
+
+def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: CameraModel, config: FlowConfig, *,
+             predicted: np.ndarray | None = None) -> Flow3D:
+    """3D flow from frame a to frame b of the invisible markers at integer ``pixels`` (M, 2) of frame a.
+
+    Parameters
+    ----------
+    predicted : (M, 3) float, optional
+        Expected position of each marker in frame b (metres, camera frame); default: where it was.
+
+    Returns
+    -------
+    Flow3D
+        ``start`` and ``end`` (M, 3) metres; ``score`` the histogram distance; ``valid`` the accepted matches;
+        ``start_px`` / ``end_px`` image positions (end sub-pixel).
+    """
+    pixels = np.asarray(pixels)
+    if pixels.ndim != 2 or pixels.shape[1] != 2:
+        raise ShapeError("pixels", "(M, 2)", pixels.shape)
+    pixels = pixels.astype(np.int64)
+    M = len(pixels)
+    hc = config.hch
+    slots_a = describe_pixels(ff_a, pixels)
+    ca = ff_a.cache
+    valid = ca.ok[slots_a].copy()
+    desc_a = np.ascontiguousarray(ca.store[slots_a])
+    start = plane_point(ca.planes[slots_a], ff_a.rays[pixels[:, 1], pixels[:, 0]].astype(np.float64))
+    pred = start if predicted is None else np.asarray(predicted, dtype=np.float64)
+    if pred.shape != (M, 3):
+        raise ShapeError("predicted", f"({M}, 3)", pred.shape)
+    pred_uv = project(pred, camera)
+    radius_px = config.search_radius_m * camera.fx / pred[:, 2]
+    radius_px = np.where(valid & np.isfinite(radius_px), radius_px, 0.0)
+    cb = ff_b.cache
+    mode = int(cb.params[K.P_DIST])
+    W = total_weight(hc)
+    gate = 1.5 * config.search_radius_m
+
+    def search(idx: np.ndarray, climb: int, parabola: bool):
+        n = len(idx)
+        uv, d1, d2, slot = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+
+        def run():
+            K.match(desc_a[idx], pred_uv[idx], pred[idx], radius_px[idx], gate, config.coarse_step_px, climb,
+                    parabola, cb.params, mode, W, ff_b.points, ff_b.colors, ff_b.fx, cb.slots, cb.store, cb.planes,
+                    cb.ok, cb.count, uv, d1, d2, slot)
+        _with_room(cb, run, 16 * n + 1024)
+        return uv, d1, d2, slot
+
+    # 1. HCH on the coarse grid: which surface point it is, anywhere in the search radius.
+    everyone = np.arange(M)
+    end_uv, d1, d2, slot_b = search(everyone, 0, False)
+    valid &= (slot_b >= 0) & (d1 <= config.max_distance)
+    accepted = np.zeros(M, dtype=bool)
+    # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
+    if config.refine == "lk" and valid.any():
+        lk_uv, lk_ok = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config)
+        end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
+        accepted |= lk_ok
+    # 3. HCH alone (no texture for Lucas-Kanade, or refine = parabola / none): hill climb and parabola on
+    #    the distance surface, then the ratio and forward-backward tests.
+    rest = np.nonzero(valid & ~accepted)[0]
+    if len(rest):
+        parabola = config.refine != "none"
+        uv, r1, r2, rslot = search(rest, 3 * config.coarse_step_px, parabola)
+        ok = (rslot >= 0) & (r1 <= config.max_distance) & (r1 < config.ratio * r2)
+        if config.fb_tolerance_px > 0:
+            ok &= _back_check(ff_a, cb, pixels[rest], np.where(ok, rslot, -1), config, mode, W)
+        end_uv[rest] = uv
+        d1[rest] = r1
+        accepted[rest[ok]] = True
+    valid &= accepted
+    end = np.full((M, 3), np.nan)
+    sel = valid & np.isfinite(end_uv).all(axis=1)
+    if sel.any():
+        # End point: the plane of the neighbourhood at the nearest pixel, met by the sub-pixel viewing ray.
+        near = np.rint(end_uv[sel]).astype(np.int64)
+        planes = np.empty((len(near), 6))
+        K.fit_planes(ff_b.points, ff_b.fx, near[:, 0], near[:, 1], hc.radius_m, hc.min_points, planes)
+        x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
+        end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
+    valid &= np.isfinite(end).all(axis=1) & np.isfinite(start).all(axis=1)
+    return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv)
+
+
+def _back_check(ff_a: FlowFrame, cb, start_px: np.ndarray, slots_b: np.ndarray, config: FlowConfig, mode: int,
+                W: float) -> np.ndarray:
+    """Search back in frame a, on the grid step around each start: the match must lead back to the start."""
+    ca = ff_a.cache
+    back = np.empty((len(start_px), 2))
+    step = config.coarse_step_px
+    radius = step * max(1, int(np.ceil(config.fb_tolerance_px / step)))
+    _with_room(ca, lambda: K.match_back(slots_b, cb.store, start_px, radius, step, ca.params, mode, W, ff_a.points,
+                                        ff_a.colors, ff_a.fx, ca.slots, ca.store, ca.planes, ca.ok, ca.count, back),
+               len(start_px) * (2 * radius // step + 1) ** 2)
+    return np.hypot(back[:, 0] - start_px[:, 0], back[:, 1] - start_px[:, 1]) <= config.fb_tolerance_px
+
+
+def _lightness_u8(ff: FlowFrame) -> np.ndarray:
+    return ff.lightness if ff.lightness is not None else np.ascontiguousarray(ff.colors[..., 0])
+
+
+def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
+               config: FlowConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
+
+    HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
+    fraction of a pixel, which a histogram cannot. A refinement is trusted when it moved at most
+    ``lk_max_shift_px`` from the HCH match and its backward run returns within ``lk_fb_tolerance_px``.
+    """
+    la, lb = _lightness_u8(ff_a), _lightness_u8(ff_b)
+    sel = np.nonzero(valid)[0]
+    z = ff_a.points[pixels[sel, 1], pixels[sel, 0], 2]
+    half = int(np.clip(np.ceil(config.hch.radius_m * ff_a.fx / np.nanmedian(z)), 3, 15))
+    win = (2 * half + 1, 2 * half + 1)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
+    p0 = pixels[sel].astype(np.float32).reshape(-1, 1, 2)
+    p1 = end_uv[sel].astype(np.float32).reshape(-1, 1, 2).copy()
+    p1, status, _ = cv2.calcOpticalFlowPyrLK(la, lb, p0, p1, winSize=win, maxLevel=0, criteria=criteria,
+                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), p0.copy(), winSize=win, maxLevel=0,
+                                                    criteria=criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    p1 = p1.reshape(-1, 2).astype(np.float64)
+    fb = np.hypot(*(back.reshape(-1, 2) - pixels[sel]).T)
+    moved = np.hypot(*(p1 - end_uv[sel]).T)
+    trust = (status.ravel() == 1) & (status_back.ravel() == 1) & (moved <= config.lk_max_shift_px) & \
+        (fb <= config.lk_fb_tolerance_px)
+    out = np.full_like(end_uv, np.nan)
+    ok = np.zeros(len(end_uv), dtype=bool)
+    out[sel[trust]] = p1[trust]
+    ok[sel[trust]] = True
+    return out, ok
+
+
+def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, block: int = 5) -> np.ndarray:
+    """Texture / shape score inside ``bbox`` (u0, u1, v0, v1): the smaller structure-tensor eigenvalue of
+    the lightness plus that of the surface relief (depth minus its local mean), each scaled to its maximum."""
+    u0, u1, v0, v1 = bbox
+    light = ff.colors[v0:v1, u0:u1, 0].astype(np.float32) / 255.0
+    z = ff.points[v0:v1, u0:u1, 2]
+    zf = np.where(np.isfinite(z), z, 0.0).astype(np.float32)
+    weight = np.isfinite(z).astype(np.float32)
+    smooth = cv2.blur(zf, (9, 9)) / np.maximum(cv2.blur(weight, (9, 9)), 1e-6)
+    relief = np.where(np.isfinite(z), zf - smooth, 0.0).astype(np.float32) * 1000.0  # millimetres
+    scores = []
+    for plane in (light.astype(np.float32), relief):
+        s = cv2.cornerMinEigenVal(plane, block, 3)
+        scores.append(s / max(float(s.max()), 1e-12))
+    return scores[0] + scores[1]
+
+
+def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.ndarray:
+    """Invisible markers in ``mask`` (H, W) bool: textured points at least ``spacing_px`` apart (one per grid
+    cell, best score first), at most ``max_markers``. Returns (M, 2) int (u, v)."""
+    if mask.shape != ff.points.shape[:2]:
+        raise ShapeError("mask", f"{ff.points.shape[:2]}", mask.shape)
+    mask = mask & np.isfinite(ff.points[..., 2])
+    if not mask.any():
+        return np.zeros((0, 2), dtype=np.int64)
+    vs, us = np.nonzero(mask)
+    bbox = (int(us.min()), int(us.max()) + 1, int(vs.min()), int(vs.max()) + 1)
+    score = texture_score(ff, bbox)[vs - bbox[2], us - bbox[0]]
+    keep = score >= config.texture_quality * score.max()
+    us, vs, score = us[keep], vs[keep], score[keep]
+    s = config.spacing_px
+    cell = (vs // s) * (ff.points.shape[1] // s + 1) + us // s
+    order = np.lexsort((-score, cell))  # by cell, best score first
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = cell[order][1:] != cell[order][:-1]
+    best = order[first]
+    best = best[np.argsort(-score[best])][: config.max_markers]
+    return np.stack([us[best], vs[best]], axis=-1).astype(np.int64)
+
+
+def dis_flow(frame_a, frame_b, pixels: np.ndarray, *, preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM) -> Flow3D:
+    """Baseline: dense optical flow (OpenCV DIS) lifted to 3D with both frames' raw points (bilinear at the
+    end point; invalid when any of the four neighbours has no depth)."""
+    ga = cv2.cvtColor(np.ascontiguousarray(frame_a.color), cv2.COLOR_RGB2GRAY)
+    gb = cv2.cvtColor(np.ascontiguousarray(frame_b.color), cv2.COLOR_RGB2GRAY)
+    dis = cv2.DISOpticalFlow_create(preset)
+    flow = dis.calc(ga, gb, None)
+    pixels = np.asarray(pixels).astype(np.int64)
+    u, v = pixels[:, 0], pixels[:, 1]
+    start = frame_a.points[v, u].astype(np.float64)
+    end_uv = pixels + flow[v, u].astype(np.float64)
+    end = bilinear_points(frame_b.points, end_uv)
+    valid = np.isfinite(start).all(axis=1) & np.isfinite(end).all(axis=1)
+    return Flow3D(start, end, np.zeros(len(pixels)), valid, pixels.astype(np.float64), end_uv)
+
+
+def bilinear_points(points: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of a point map at (M, 2) sub-pixel positions; NaN if a neighbour is invalid."""
+    H, W = points.shape[:2]
+    u0 = np.floor(uv[:, 0]).astype(np.int64)
+    v0 = np.floor(uv[:, 1]).astype(np.int64)
+    inside = (u0 >= 0) & (v0 >= 0) & (u0 + 1 < W) & (v0 + 1 < H)
+    u0c, v0c = np.clip(u0, 0, W - 2), np.clip(v0, 0, H - 2)
+    fu = (uv[:, 0] - u0c)[:, None]
+    fv = (uv[:, 1] - v0c)[:, None]
+    p = points.astype(np.float64)
+    out = (p[v0c, u0c] * (1 - fu) * (1 - fv) + p[v0c, u0c + 1] * fu * (1 - fv) + p[v0c + 1, u0c] * (1 - fu) * fv
+           + p[v0c + 1, u0c + 1] * fu * fv)
+    out[~inside] = np.nan
+    return out
