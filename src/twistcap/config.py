@@ -226,7 +226,7 @@ class FlowConfig:
     """Sampling of invisible markers and their matching between frames."""
 
     hch: HCHConfig = field(default_factory=HCHConfig)
-    spacing_px: int = 4  # minimum distance between invisible markers
+    spacing_px: int = 3  # minimum distance between invisible markers
     max_markers: int = 300  # per region (link)
     texture_quality: float = 0.02  # keep points whose texture score reaches this fraction of the best
     search_radius_m: float = 0.012  # candidates within this 3D distance of the predicted position
@@ -237,6 +237,10 @@ class FlowConfig:
     refine: Literal["lk", "parabola", "none"] = "lk"  # below the grid: Lucas-Kanade, or the distance parabola
     lk_fb_tolerance_px: float = 0.5  # Lucas-Kanade refinement: forward-backward error allowed
     lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
+    lk_min_eigenvalue: float = 1e-4  # OpenCV's minEigThreshold: windows without 2D texture are not refined
+    coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
+    coherence_neighbours: int = 8
+    lk_depth_jump_m: float = 0.25  # no Lucas-Kanade where its window spans a larger depth range (0: always)
 
     def __post_init__(self) -> None:
         _positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px")

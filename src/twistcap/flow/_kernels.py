@@ -407,6 +407,22 @@ def fit_planes(points, fx, us, vs, radius, min_points, out):
         out[i, 3], out[i, 4], out[i, 5] = nv[0], nv[1], nv[2]
 
 
+@njit(cache=True)
+def depth_range(points, us, vs, half, out):
+    """Largest minus smallest valid depth in the (2 half + 1)^2 window around each pixel (0 if none):
+    Lucas-Kanade windows that straddle a depth edge see two motions at once."""
+    H, W = points.shape[0], points.shape[1]
+    for i in range(len(us)):
+        lo, hi = np.inf, -np.inf
+        for y in range(max(vs[i] - half, 0), min(vs[i] + half + 1, H)):
+            for x in range(max(us[i] - half, 0), min(us[i] + half + 1, W)):
+                z = points[y, x, 2]
+                if z == z:
+                    lo = min(lo, z)
+                    hi = max(hi, z)
+        out[i] = hi - lo if hi >= lo else 0.0
+
+
 def pack_params(config) -> np.ndarray:
     mode = {"chi2": 0, "intersection": 1, "bhattacharyya": 2}[config.distance]
     return np.array([config.radius_m, config.rings, config.height_bins, config.height_range_m,

@@ -99,9 +99,10 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     accepted = np.zeros(M, dtype=bool)
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
-        lk_uv, lk_ok = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config)
+        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
+        valid &= ~edge
     # 3. HCH alone (no texture for Lucas-Kanade, or refine = parabola / none): hill climb and parabola on
     #    the distance surface, then the ratio and forward-backward tests.
     rest = np.nonzero(valid & ~accepted)[0]
@@ -125,7 +126,28 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
         end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
     valid &= np.isfinite(end).all(axis=1) & np.isfinite(start).all(axis=1)
+    if config.coherence_px > 0:
+        valid &= coherent(start, end_uv - pixels, valid, config.coherence_px, config.coherence_neighbours)
     return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv)
+
+
+def coherent(start: np.ndarray, motion_px: np.ndarray, valid: np.ndarray, tolerance_px: float, k: int) -> np.ndarray:
+    """True where an image motion agrees with the median motion of its ``k`` nearest accepted neighbours (in 3D,
+    so that neighbours lie on the same surface): within ``tolerance_px``, or three robust standard deviations
+    of all such residuals if that is larger. Surfaces move smoothly; a histogram match that landed on a
+    look-alike patch does not."""
+    from scipy.spatial import cKDTree
+
+    out = valid.copy()
+    idx = np.nonzero(valid)[0]
+    if len(idx) <= k:
+        return out
+    _, nn = cKDTree(start[idx]).query(start[idx], k=k + 1)
+    vec = motion_px[idx]
+    residual = np.linalg.norm(vec - np.median(vec[nn[:, 1:]], axis=1), axis=1)
+    limit = max(tolerance_px, 3.0 * 1.4826 * float(np.median(residual)))
+    out[idx] = residual <= limit
+    return out
 
 
 def _back_check(ff_a: FlowFrame, cb, start_px: np.ndarray, slots_b: np.ndarray, config: FlowConfig, mode: int,
@@ -145,36 +167,52 @@ def _lightness_u8(ff: FlowFrame) -> np.ndarray:
     return ff.lightness if ff.lightness is not None else np.ascontiguousarray(ff.colors[..., 0])
 
 
+def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
+    """Half size of the Lucas-Kanade window: the HCH radius at that depth (3 to 15 pixels)."""
+    return int(np.clip(np.ceil(config.hch.radius_m * ff.fx / depth_m), 3, 15))
+
+
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig) -> tuple[np.ndarray, np.ndarray]:
+               config: FlowConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
     fraction of a pixel, which a histogram cannot. A refinement is trusted when it moved at most
-    ``lk_max_shift_px`` from the HCH match and its backward run returns within ``lk_fb_tolerance_px``.
+    ``lk_max_shift_px`` from the HCH match and an independent backward run (started where the forward run
+    ended, not at the start) returns within ``lk_fb_tolerance_px`` of the start.
     """
     la, lb = _lightness_u8(ff_a), _lightness_u8(ff_b)
     sel = np.nonzero(valid)[0]
-    z = ff_a.points[pixels[sel, 1], pixels[sel, 0], 2]
-    half = int(np.clip(np.ceil(config.hch.radius_m * ff_a.fx / np.nanmedian(z)), 3, 15))
+    half = lk_half_window(ff_a, config, float(np.nanmedian(ff_a.points[pixels[sel, 1], pixels[sel, 0], 2])))
+    out = np.full_like(end_uv, np.nan)
+    ok = np.zeros(len(end_uv), dtype=bool)
+    edge = np.zeros(len(end_uv), dtype=bool)
+    if config.lk_depth_jump_m > 0:  # windows across a depth edge see two motions at once: not trusted
+        jump = np.empty(len(sel))
+        K.depth_range(ff_a.points, pixels[sel, 0], pixels[sel, 1], half, jump)
+        edge[sel[jump > config.lk_depth_jump_m]] = True
+        sel = sel[jump <= config.lk_depth_jump_m]
+    if not len(sel):
+        return out, ok, edge
     win = (2 * half + 1, 2 * half + 1)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
     p0 = pixels[sel].astype(np.float32).reshape(-1, 1, 2)
     p1 = end_uv[sel].astype(np.float32).reshape(-1, 1, 2).copy()
     p1, status, _ = cv2.calcOpticalFlowPyrLK(la, lb, p0, p1, winSize=win, maxLevel=0, criteria=criteria,
-                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-    back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), p0.copy(), winSize=win, maxLevel=0,
-                                                    criteria=criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                             minEigThreshold=config.lk_min_eigenvalue)
+    # Backward run from where the forward run ended, with no knowledge of the start (pyramidal, so that it
+    # can travel the whole displacement): it must find its own way back.
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=win, maxLevel=3,
+                                                    criteria=criteria, minEigThreshold=config.lk_min_eigenvalue)
     p1 = p1.reshape(-1, 2).astype(np.float64)
     fb = np.hypot(*(back.reshape(-1, 2) - pixels[sel]).T)
     moved = np.hypot(*(p1 - end_uv[sel]).T)
     trust = (status.ravel() == 1) & (status_back.ravel() == 1) & (moved <= config.lk_max_shift_px) & \
         (fb <= config.lk_fb_tolerance_px)
-    out = np.full_like(end_uv, np.nan)
-    ok = np.zeros(len(end_uv), dtype=bool)
     out[sel[trust]] = p1[trust]
     ok[sel[trust]] = True
-    return out, ok
+    return out, ok, edge
 
 
 def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, block: int = 5) -> np.ndarray:
@@ -207,6 +245,15 @@ def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.nd
     score = texture_score(ff, bbox)[vs - bbox[2], us - bbox[0]]
     keep = score >= config.texture_quality * score.max()
     us, vs, score = us[keep], vs[keep], score[keep]
+    if config.refine == "lk" and config.lk_depth_jump_m > 0 and len(us):
+        # Lucas-Kanade will not be trusted across depth edges: do not spend markers there.
+        half = lk_half_window(ff, config, float(np.nanmedian(ff.points[vs, us, 2])))
+        jump = np.empty(len(us))
+        K.depth_range(ff.points, us.astype(np.int64), vs.astype(np.int64), half, jump)
+        inside = jump <= config.lk_depth_jump_m
+        us, vs, score = us[inside], vs[inside], score[inside]
+        if not len(us):
+            return np.zeros((0, 2), dtype=np.int64)
     s = config.spacing_px
     cell = (vs // s) * (ff.points.shape[1] // s + 1) + us // s
     order = np.lexsort((-score, cell))  # by cell, best score first
