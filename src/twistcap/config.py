@@ -237,6 +237,7 @@ class FlowConfig:
     refine: Literal["lk", "parabola", "none"] = "lk"  # below the grid: Lucas-Kanade, or the distance parabola
     lk_fb_tolerance_px: float = 0.5  # Lucas-Kanade refinement: forward-backward error allowed
     lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
+    lk_half_window_px: int = 4  # Lucas-Kanade window half size; 0: the HCH radius at the surface's depth
     lk_min_eigenvalue: float = 1e-4  # OpenCV's minEigThreshold: windows without 2D texture are not refined
     coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
     coherence_neighbours: int = 8

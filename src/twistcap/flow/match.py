@@ -168,7 +168,9 @@ def _lightness_u8(ff: FlowFrame) -> np.ndarray:
 
 
 def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
-    """Half size of the Lucas-Kanade window: the HCH radius at that depth (3 to 15 pixels)."""
+    """Half size of the Lucas-Kanade window: configured, or the HCH radius at that depth (3 to 15 pixels)."""
+    if config.lk_half_window_px > 0:
+        return config.lk_half_window_px
     return int(np.clip(np.ceil(config.hch.radius_m * ff.fx / depth_m), 3, 15))
 
 
