@@ -1,0 +1,206 @@
+"""Invisible markers: HCH descriptors (kernels vs NumPy reference), invariance, 3D flow accuracy against
+synthetic ground truth and real pairs, the DIS baseline."""
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from twistcap import CameraModel, Frame
+from twistcap.calib import depth_to_points, ray_map
+from twistcap.config import FlowConfig, HCHConfig
+from twistcap.flow import dis_flow, hch_descriptors, hch_flow, histogram_distance, prepare_frame, sample_markers
+from twistcap.flow import _kernels as K
+from twistcap.flow.hch import plane_point
+from twistcap.flow.match import describe_pixels
+from twistcap.geometry import axis_angle_matrix, rigid
+from twistcap.io import open_recording, read_color, read_depth
+from twistcap.io.trajectory import read_trajectory_log
+from twistcap.synth import Primitive, SynthTruth, render, rotation_about
+from twistcap.synth.textures import patch_texture
+
+from .conftest import shared_data
+
+CAM = CameraModel(320, 240, 262.5, 262.5, 159.5, 119.5, depth_scale=5000.0)
+TEXTURE = patch_texture(np.random.default_rng(5), (256, 256), n_colors=7, scale_px=10, max_saturation=70)
+
+
+def textured_box_frame(T=np.eye(4), noise=0.0, seed=0):
+    """A textured box ~0.9 m away, moved by the rigid T (camera frame), rendered exactly."""
+    R0 = axis_angle_matrix(np.array([0.3, 1.0, 0.1]) / np.linalg.norm([0.3, 1.0, 0.1]), 0.5)
+    pose = T @ rigid(R0, np.array([0.0, 0.0, 0.9]))
+    box = Primitive("box", pose[:3, :3], pose[:3, 3], (0.15, 0.12, 0.1), texture=TEXTURE, texture_period_m=0.12)
+    wall = Primitive("wall", np.eye(3), np.zeros(3), (2.0,), albedo=np.array([0.5, 0.5, 0.5]), static=True)
+    result = render([wall, box], CAM, ray_map(CAM))
+    rng = np.random.default_rng(seed)
+    z = result.depth.copy()
+    if noise:
+        z = z + rng.normal(0, noise, z.shape).astype(np.float32) * z * z
+    color = np.clip(result.color * 255, 0, 255).astype(np.uint8)
+    return Frame(0, 0.0, color, depth_to_points(z, CAM)), result.labels == 2
+
+
+# --- kernels == NumPy reference ---------------------------------------------------------------------
+@pytest.mark.parametrize("hch", [HCHConfig(), HCHConfig(rings=1, distance="intersection"),
+                                 HCHConfig(rings=3, color_space="hsv", distance="bhattacharyya", height_weight=2.0)])
+def test_descriptor_kernel_matches_numpy_reference(hch, short_recording):
+    rec = open_recording(short_recording)
+    frame = rec.read(3)
+    ff = prepare_frame(frame, rec.camera, hch)
+    rng = np.random.default_rng(1)
+    pixels = np.stack([rng.integers(0, 640, 300), rng.integers(0, 480, 300)], -1)
+    desc, plane, valid = hch_descriptors(ff, pixels, hch)
+    slots = describe_pixels(ff, pixels)
+    assert valid.sum() > 40 and (~valid).sum() > 40  # both cases exercised (the noisy far wall, edges, holes)
+    np.testing.assert_array_equal(ff.cache.ok[slots], valid)
+    # (the kernel takes the covariance from raw moments about p: agreement to rounding, ~1e-7)
+    np.testing.assert_allclose(ff.cache.store[slots][valid], desc[valid], atol=1e-6)
+    np.testing.assert_allclose(ff.cache.planes[slots][valid], plane[valid], atol=1e-7)
+    planes = np.empty((len(pixels), 6))
+    K.fit_planes(ff.points, ff.fx, pixels[:, 0], pixels[:, 1], hch.radius_m, hch.min_points, planes)
+    np.testing.assert_allclose(planes[valid], plane[valid], atol=1e-7)
+    mode = int(K.pack_params(hch)[K.P_DIST])
+    from twistcap.flow.hch import total_weight
+
+    a, b = desc[valid][:20], desc[valid][20:40]
+    ref = histogram_distance(a, b, hch)
+    ker = [K.distance(x, y, mode, total_weight(hch)) for x, y in zip(a, b)]
+    np.testing.assert_allclose(ker, ref, atol=1e-12)
+
+
+def test_depth_range_kernel_matches_numpy(rng):
+    points = rng.normal(1.0, 0.1, (30, 40, 3)).astype(np.float32)
+    points[rng.random((30, 40)) < 0.2] = np.nan
+    us, vs = rng.integers(0, 40, 50), rng.integers(0, 30, 50)
+    out = np.empty(50)
+    K.depth_range(points, us, vs, 2, out)
+    for i in range(50):
+        z = points[max(vs[i] - 2, 0):vs[i] + 3, max(us[i] - 2, 0):us[i] + 3, 2]
+        assert out[i] == pytest.approx(np.nanmax(z) - np.nanmin(z) if np.isfinite(z).any() else 0.0)
+
+
+def test_descriptor_is_normalised_and_invariant_to_turning_about_the_normal():
+    # A fronto-parallel textured plane, and the same plane turned 40 degrees about the optical axis.
+    z = np.full((240, 320), 0.8, np.float32)
+    cam_points = depth_to_points(z, CAM)
+    tex = (patch_texture(np.random.default_rng(2), (240, 320), scale_px=8) * 255).astype(np.uint8)
+    M = cv2.getRotationMatrix2D((160, 120), 40, 1.0)
+    turned = cv2.warpAffine(tex, M, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    hch = HCHConfig()
+    a = prepare_frame(Frame(0, 0.0, tex, cam_points), CAM, hch)
+    b = prepare_frame(Frame(1, 0.0, turned, cam_points), CAM, hch)
+    centre = np.array([[160, 120]])
+    da, _, va = hch_descriptors(a, centre, hch)
+    db, _, vb = hch_descriptors(b, centre, hch)
+    assert va[0] and vb[0]
+    per_ring = hch.height_bins + hch.lightness_bins + 2 * hch.chroma_bins
+    assert da[0, :hch.height_bins].sum() == pytest.approx(hch.height_weight)  # each histogram sums to its weight
+    assert da[0, hch.height_bins:per_ring].sum() == pytest.approx(3.0)
+    same = histogram_distance(da[0], db[0], hch)
+    others = hch_descriptors(b, np.array([[160 + dx, 120 + dy] for dx, dy in ((8, 0), (0, 8), (-8, 0), (0, -8))]),
+                             hch)[0]
+    assert same < 0.35 * min(histogram_distance(da[0], o, hch) for o in others)
+
+
+# --- flows -----------------------------------------------------------------------------------------------
+@settings(max_examples=12, deadline=None)
+@given(angle=st.floats(-3.0, 3.0), ax=st.floats(-1, 1), ay=st.floats(-1, 1), tx=st.floats(-0.005, 0.005),
+       ty=st.floats(-0.005, 0.005), tz=st.floats(-0.005, 0.005))
+def test_rigid_motion_of_a_textured_surface_gives_that_motion(angle, ax, ay, tx, ty, tz):
+    # Turn the box about an axis through its centre, then shift it: every point moves less than the search
+    # radius (a displacement beyond it cannot be found without a prediction).
+    axis = np.array([ax, ay, 1.0])
+    T = rotation_about(axis, np.array([0.0, 0.0, 0.9]), np.radians(angle))
+    T[:3, 3] += [tx, ty, tz]
+    fa, mask = textured_box_frame()
+    fb, _ = textured_box_frame(T)
+    config = replace(FlowConfig(), search_radius_m=0.025)
+    ffa, ffb = prepare_frame(fa, CAM, config.hch), prepare_frame(fb, CAM, config.hch)
+    pixels = sample_markers(ffa, mask, config)
+    flow = hch_flow(ffa, ffb, pixels, CAM, config)
+    assert flow.valid.mean() > 0.6
+    true = flow.start @ T[:3, :3].T + T[:3, 3] - flow.start
+    err = np.linalg.norm(flow.vectors - true, axis=1)[flow.valid]
+    assert np.median(err) < 0.0004 and np.percentile(err, 90) < 0.0015
+
+
+def test_no_motion_gives_zero_flow():
+    fa, mask = textured_box_frame(noise=0.0015, seed=1)
+    fb, _ = textured_box_frame(noise=0.0015, seed=2)  # same scene, new noise
+    config = FlowConfig()
+    ffa, ffb = prepare_frame(fa, CAM, config.hch), prepare_frame(fb, CAM, config.hch)
+    flow = hch_flow(ffa, ffb, sample_markers(ffa, mask, config), CAM, config)
+    assert np.median(np.linalg.norm(flow.vectors[flow.valid], axis=1)) < 0.0007
+
+
+def test_sampling_spacing_texture_and_region():
+    fa, mask = textured_box_frame()
+    config = replace(FlowConfig(), spacing_px=5, max_markers=1000)
+    ff = prepare_frame(fa, CAM, config.hch)
+    px = sample_markers(ff, mask, config)
+    assert len(px) > 50 and mask[px[:, 1], px[:, 0]].all()
+    cells = set(map(tuple, px // 5))
+    assert len(cells) == len(px)  # at most one marker per 5x5 cell
+    flat = Frame(0, 0.0, np.full_like(fa.color, 120), fa.points)  # no colour texture, flat faces: nothing to track
+    assert len(sample_markers(prepare_frame(flat, CAM, config.hch), mask, config)) < 0.1 * len(px)
+    assert len(sample_markers(ff, np.zeros_like(mask), config)) == 0
+
+
+def _forearm_pairs(path, pairs):
+    rec, truth = open_recording(path), SynthTruth(path)
+    for a, b in pairs:
+        fa, fb = rec.read(a), rec.read(b)
+        labels = truth.labels(a)
+        for side in "RL":
+            yield rec, truth, a, b, fa, fb, labels == truth.primitive_names.index(f"{side}_forearm") + 1
+
+
+def test_synthetic_forearm_flows_meet_the_accuracy_figures(marker_recording):
+    config = replace(FlowConfig(), search_radius_m=0.02)  # unmoved prediction: the search covers the motion
+    epe_hch, epe_dis, accepted = [], [], []
+    for rec, truth, a, b, fa, fb, mask in _forearm_pairs(marker_recording, [(5, 6), (30, 31)]):
+        ffa, ffb = prepare_frame(fa, rec.camera, config.hch), prepare_frame(fb, rec.camera, config.hch)
+        px = sample_markers(ffa, mask, config)
+        start, end = truth.flow(a, b, px, rec.camera)
+        flow = hch_flow(ffa, ffb, px, rec.camera, config)
+        epe_hch.append(np.linalg.norm(flow.vectors - (end - start), axis=1)[flow.valid])
+        accepted.append(flow.valid.sum())
+        dis = dis_flow(fa, fb, px)
+        epe_dis.append(np.linalg.norm(dis.vectors - (end - start), axis=1)[dis.valid])
+    hch, dis = np.concatenate(epe_hch), np.concatenate(epe_dis)
+    assert np.median(hch) <= 0.0015 and (hch < 0.003).mean() >= 0.9
+    assert min(accepted) >= 100
+    assert np.median(hch) < 0.6 * np.median(dis)  # the baseline's raw depths are noisier
+
+
+def test_real_icl_pair_hch_no_worse_than_dis():
+    root = shared_data("rgbd", "icl_nuim_livingroom1")
+    cam = CameraModel(640, 480, 525.0, 525.0, 319.5, 239.5, depth_scale=1000.0)
+    poses = read_trajectory_log(root / "trajectory.log")
+    assert poses.shape == (5, 4, 4)
+    fa, fb = (Frame(i, 0.0, read_color(root / "color" / f"{i:05d}.jpg"),
+                    depth_to_points(read_depth(root / "depth" / f"{i:05d}.png"), cam)) for i in (1, 2))
+    T = np.linalg.inv(poses[2]) @ poses[1]
+    config = replace(FlowConfig(), search_radius_m=0.045, max_markers=400, spacing_px=8,
+                     hch=replace(FlowConfig().hch, radius_m=0.03))
+    ffa, ffb = prepare_frame(fa, cam, config.hch), prepare_frame(fb, cam, config.hch)
+    mask = np.zeros((480, 640), bool)
+    mask[20:-20, 20:-20] = True
+    px = sample_markers(ffa, mask, config)
+    res = {}
+    for name, flow in (("hch", hch_flow(ffa, ffb, px, cam, config)), ("dis", dis_flow(fa, fb, px))):
+        true = flow.start @ T[:3, :3].T + T[:3, 3] - flow.start
+        res[name] = (np.median(np.linalg.norm(flow.vectors - true, axis=1)[flow.valid]), flow.valid.mean())
+    assert res["hch"][1] > 0.25
+    assert res["hch"][0] <= res["dis"][0]
+
+
+def test_plane_point_lies_on_the_ray_and_the_plane():
+    plane = np.array([[0.1, 0.0, 1.0, 0.0, 0.0, -1.0], [0.0, 0.0, 2.0, 0.0, -np.sqrt(0.5), -np.sqrt(0.5)]])
+    rays = np.array([[0.1, 0.0], [0.0, 0.2]])
+    p = plane_point(plane, rays)
+    assert np.allclose(p[:, :2] / p[:, 2:], rays)
+    assert np.allclose(np.sum((p - plane[:, :3]) * plane[:, 3:], axis=1), 0)
