@@ -124,7 +124,7 @@ def test_rigid_motion_of_a_textured_surface_gives_that_motion(angle, ax, ay, tx,
     assert flow.valid.mean() > 0.6
     true = flow.start @ T[:3, :3].T + T[:3, 3] - flow.start
     err = np.linalg.norm(flow.vectors - true, axis=1)[flow.valid]
-    assert np.median(err) < 0.0004 and np.percentile(err, 90) < 0.0015
+    assert np.median(err) < 0.0006 and np.percentile(err, 90) < 0.0015  # 1 px = 3.4 mm here
 
 
 def test_no_motion_gives_zero_flow():

@@ -229,19 +229,22 @@ class FlowConfig:
     spacing_px: int = 3  # minimum distance between invisible markers
     max_markers: int = 300  # per region (link)
     texture_quality: float = 0.02  # keep points whose texture score reaches this fraction of the best
+    shape_weight: float = 0.0  # weight of surface relief in the sampling score (plain sleeves: try 1.0)
     search_radius_m: float = 0.012  # candidates within this 3D distance of the predicted position
     coarse_step_px: int = 2  # grid step of the first search pass (then 1-pixel refinement)
     ratio: float = 0.92  # HCH-only matches: best < ratio * runner-up away from the best
     max_distance: float = 0.6  # reject matches whose histogram distance exceeds this
     fb_tolerance_px: float = 1.0  # HCH-only matches: search back must return within this (0 disables)
     refine: Literal["lk", "parabola", "none"] = "lk"  # below the grid: Lucas-Kanade, or the distance parabola
+    hch_fallback: bool = False  # refine = lk: points Lucas-Kanade cannot refine fall back to HCH alone
     lk_fb_tolerance_px: float = 0.5  # Lucas-Kanade refinement: forward-backward error allowed
     lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
-    lk_half_window_px: int = 4  # Lucas-Kanade window half size; 0: the HCH radius at the surface's depth
-    lk_min_eigenvalue: float = 1e-4  # OpenCV's minEigThreshold: windows without 2D texture are not refined
+    lk_half_window_px: int = 6  # Lucas-Kanade window half size; 0: the HCH radius at the surface's depth
+    lk_min_eigenvalue: float = 1.0  # smaller eigenvalue of the window's gradient matrix (grey levels^2/px^2):
+    #                                 windows without 2D texture are not refined
     coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
     coherence_neighbours: int = 8
-    lk_depth_jump_m: float = 0.25  # no Lucas-Kanade where its window spans a larger depth range (0: always)
+    lk_depth_jump_m: float = 0.0  # no Lucas-Kanade where its window spans a larger depth range (0: always)
 
     def __post_init__(self) -> None:
         _positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px")

@@ -429,3 +429,106 @@ def pack_params(config) -> np.ndarray:
                      config.lightness_bins, config.lightness_range, config.chroma_bins, config.chroma_range,
                      config.height_weight, 1.0 if config.color_space == "hsv" else 0.0, config.min_points, mode],
                     dtype=np.float64)
+
+
+@njit(cache=True, fastmath=_FAST)
+def _bilinear_at(img, x, y):
+    H, W = img.shape[0], img.shape[1]
+    if x < 0.0:
+        x = 0.0
+    elif x > W - 1.001:
+        x = W - 1.001
+    if y < 0.0:
+        y = 0.0
+    elif y > H - 1.001:
+        y = H - 1.001
+    x0, y0 = int(x), int(y)
+    fx, fy = x - x0, y - y0
+    return (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x0 + 1] * fx * (1 - fy) + img[y0 + 1, x0] * (1 - fx) * fy
+            + img[y0 + 1, x0 + 1] * fx * fy)
+
+
+@njit(cache=True, fastmath=_FAST)
+def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok):
+    """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``)."""
+    H, W = T.shape[0], T.shape[1]
+    n_max = (2 * half + 1) ** 2
+    t = np.empty(n_max)
+    g0 = np.empty(n_max)
+    g1 = np.empty(n_max)
+    ddx = np.empty(n_max)
+    ddy = np.empty(n_max)
+    for i in range(starts.shape[0]):
+        ok[i] = False
+        out[i, 0] = np.nan
+        out[i, 1] = np.nan
+        u, v = starts[i, 0], starts[i, 1]
+        cx, cy = initial[i, 0], initial[i, 1]
+        if not (cx == cx and cy == cy):
+            continue
+        px0, py0, pz0 = points_a[v, u, 0], points_a[v, u, 1], points_a[v, u, 2]
+        n = 0
+        for dyi in range(-half, half + 1):
+            y = v + dyi
+            if y < 0 or y >= H:
+                continue
+            for dxi in range(-half, half + 1):
+                x = u + dxi
+                if x < 0 or x >= W:
+                    continue
+                ex = points_a[y, x, 0] - px0
+                ey = points_a[y, x, 1] - py0
+                ez = points_a[y, x, 2] - pz0
+                if not ex * ex + ey * ey + ez * ez <= radius * radius:
+                    continue
+                t[n] = T[y, x]
+                g0[n] = gx[y, x]
+                g1[n] = gy[y, x]
+                ddx[n] = dxi
+                ddy[n] = dyi
+                n += 1
+        if n < 12:
+            continue
+        tm = g0m = g1m = 0.0
+        for k in range(n):
+            tm += t[k]
+            g0m += g0[k]
+            g1m += g1[k]
+        tm /= n
+        g0m /= n
+        g1m /= n
+        a00 = a01 = a11 = 0.0
+        for k in range(n):
+            t[k] -= tm
+            g0[k] -= g0m
+            g1[k] -= g1m
+            a00 += g0[k] * g0[k]
+            a01 += g0[k] * g1[k]
+            a11 += g1[k] * g1[k]
+        tr = (a00 + a11) / n
+        det = a00 * a11 - a01 * a01
+        lam_min = 0.5 * tr - math.sqrt(max(0.25 * tr * tr - det / (n * n), 0.0))
+        if lam_min < min_eigenvalue or det <= 0:
+            continue
+        i00, i01, i11 = a11 / det, -a01 / det, a00 / det
+        s_vals = np.empty(n)
+        for _ in range(iterations):
+            sm = 0.0
+            for k in range(n):
+                s_vals[k] = _bilinear_at(I, cx + ddx[k], cy + ddy[k])
+                sm += s_vals[k]
+            sm /= n
+            b0 = b1 = 0.0
+            for k in range(n):
+                e = s_vals[k] - sm - t[k]
+                b0 += g0[k] * e
+                b1 += g1[k] * e
+            d0 = i00 * b0 + i01 * b1
+            d1 = i01 * b0 + i11 * b1
+            cx -= d0
+            cy -= d1
+            if d0 * d0 + d1 * d1 < eps * eps:
+                break
+        out[i, 0] = cx
+        out[i, 1] = cy
+        ok[i] = True

@@ -21,6 +21,7 @@ from ..errors import ShapeError
 from ..types import CameraModel, Flow3D
 from . import _kernels as K
 from .hch import FlowFrame, plane_point, total_weight
+from .lk import gradients
 
 
 def describe_pixels(ff: FlowFrame, pixels: np.ndarray) -> np.ndarray:
@@ -103,9 +104,11 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
-    # 3. HCH alone (no texture for Lucas-Kanade, or refine = parabola / none): hill climb and parabola on
-    #    the distance surface, then the ratio and forward-backward tests.
-    rest = np.nonzero(valid & ~accepted)[0]
+    # 3. HCH alone (refine = parabola / none, or, with hch_fallback, where Lucas-Kanade had no texture to
+    #    work with): hill climb and parabola on the distance surface, then the ratio and forward-backward
+    #    tests. Measured on the synthetic sleeves these flows are three times less accurate than refined
+    #    ones (median 2.1 mm against 0.6 mm), hence off by default.
+    rest = np.nonzero(valid & ~accepted)[0] if config.refine != "lk" or config.hch_fallback else np.zeros(0, int)
     if len(rest):
         parabola = config.refine != "none"
         uv, r1, r2, rslot = search(rest, 3 * config.coarse_step_px, parabola)
@@ -198,40 +201,61 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
         return out, ok, edge
     win = (2 * half + 1, 2 * half + 1)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
-    p0 = pixels[sel].astype(np.float32).reshape(-1, 1, 2)
-    p1 = end_uv[sel].astype(np.float32).reshape(-1, 1, 2).copy()
-    p1, status, _ = cv2.calcOpticalFlowPyrLK(la, lb, p0, p1, winSize=win, maxLevel=0, criteria=criteria,
-                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-                                             minEigThreshold=config.lk_min_eigenvalue)
+    # Forward: masked, zero-mean Lucas-Kanade from the HCH match (twistcap.flow.lk explains why not OpenCV's).
+    # Gradients only where the windows are.
+    u0 = max(int(pixels[sel, 0].min()) - half - 2, 0)
+    v0 = max(int(pixels[sel, 1].min()) - half - 2, 0)
+    u1 = min(int(pixels[sel, 0].max()) + half + 3, la.shape[1])
+    v1 = min(int(pixels[sel, 1].max()) + half + 3, la.shape[0])
+    template = np.zeros(la.shape, dtype=np.float32)
+    template[v0:v1, u0:u1] = la[v0:v1, u0:u1]
+    gx = np.zeros_like(template)
+    gy = np.zeros_like(template)
+    gx[v0:v1, u0:u1], gy[v0:v1, u0:u1] = gradients(template[v0:v1, u0:u1])
+    refined = np.empty((len(sel), 2))
+    status = np.zeros(len(sel), dtype=np.bool_)
+    K.masked_lk(template, gx, gy, lb.astype(np.float32), ff_a.points, pixels[sel].astype(np.int64),
+                np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
+                refined, status)
+    p1 = np.where(status[:, None], refined, end_uv[sel]).astype(np.float32).reshape(-1, 1, 2)
     # Backward run from where the forward run ended, with no knowledge of the start (pyramidal, so that it
     # can travel the whole displacement): it must find its own way back.
     back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=win, maxLevel=3,
-                                                    criteria=criteria, minEigThreshold=config.lk_min_eigenvalue)
+                                                    criteria=criteria)
     p1 = p1.reshape(-1, 2).astype(np.float64)
     fb = np.hypot(*(back.reshape(-1, 2) - pixels[sel]).T)
     moved = np.hypot(*(p1 - end_uv[sel]).T)
-    trust = (status.ravel() == 1) & (status_back.ravel() == 1) & (moved <= config.lk_max_shift_px) & \
+    trust = status & (status_back.ravel() == 1) & (moved <= config.lk_max_shift_px) & \
         (fb <= config.lk_fb_tolerance_px)
     out[sel[trust]] = p1[trust]
     ok[sel[trust]] = True
     return out, ok, edge
 
 
-def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, block: int = 5) -> np.ndarray:
-    """Texture / shape score inside ``bbox`` (u0, u1, v0, v1): the smaller structure-tensor eigenvalue of
-    the lightness plus that of the surface relief (depth minus its local mean), each scaled to its maximum."""
+def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weight: float = 0.0,
+                  block: int = 5) -> np.ndarray:
+    """Texture / shape score inside ``bbox`` (u0, u1, v0, v1), in units of "just enough texture" (1.0).
+
+    Colour: the smaller structure-tensor eigenvalue of the lightness (0..1), over 5e-4 (a uniform glove or
+    face scores below 0.1, a printed sleeve 1-20). Shape (``shape_weight`` > 0): the same for the surface
+    relief in millimetres (smoothed depth minus its local mean, zero across depth edges), over 1 mm^2.
+    """
     u0, u1, v0, v1 = bbox
     light = ff.colors[v0:v1, u0:u1, 0].astype(np.float32) / 255.0
-    z = ff.points[v0:v1, u0:u1, 2]
-    zf = np.where(np.isfinite(z), z, 0.0).astype(np.float32)
-    weight = np.isfinite(z).astype(np.float32)
-    smooth = cv2.blur(zf, (9, 9)) / np.maximum(cv2.blur(weight, (9, 9)), 1e-6)
-    relief = np.where(np.isfinite(z), zf - smooth, 0.0).astype(np.float32) * 1000.0  # millimetres
-    scores = []
-    for plane in (light.astype(np.float32), relief):
-        s = cv2.cornerMinEigenVal(plane, block, 3)
-        scores.append(s / max(float(s.max()), 1e-12))
-    return scores[0] + scores[1]
+    score = cv2.cornerMinEigenVal(light, block, 3) / 5e-4
+    if shape_weight > 0:
+        z = ff.points[v0:v1, u0:u1, 2]
+        valid = np.isfinite(z)
+        zf = np.where(valid, z, 0.0).astype(np.float32)
+        w = valid.astype(np.float32)
+        smooth = cv2.GaussianBlur(zf, (0, 0), 1.5) / np.maximum(cv2.GaussianBlur(w, (0, 0), 1.5), 1e-6)
+        local = cv2.blur(smooth, (9, 9))
+        relief = (smooth - local) * 1000.0
+        span = cv2.dilate(zf, np.ones((9, 9), np.uint8)) - cv2.erode(np.where(valid, zf, 1e4).astype(np.float32),
+                                                                      np.ones((9, 9), np.uint8))
+        relief[(span > 0.02) | ~valid] = 0.0
+        score = score + shape_weight * cv2.cornerMinEigenVal(relief.astype(np.float32), block, 3)
+    return score
 
 
 def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.ndarray:
@@ -244,8 +268,8 @@ def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.nd
         return np.zeros((0, 2), dtype=np.int64)
     vs, us = np.nonzero(mask)
     bbox = (int(us.min()), int(us.max()) + 1, int(vs.min()), int(vs.max()) + 1)
-    score = texture_score(ff, bbox)[vs - bbox[2], us - bbox[0]]
-    keep = score >= config.texture_quality * score.max()
+    score = texture_score(ff, bbox, shape_weight=config.shape_weight)[vs - bbox[2], us - bbox[0]]
+    keep = score >= max(1.0, config.texture_quality * score.max())
     us, vs, score = us[keep], vs[keep], score[keep]
     if config.refine == "lk" and config.lk_depth_jump_m > 0 and len(us):
         # Lucas-Kanade will not be trusted across depth edges: do not spend markers there.
