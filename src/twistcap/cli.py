@@ -143,6 +143,38 @@ def cmd_pick_colors(args) -> int:
     return 0
 
 
+# --- run / eval / demo -------------------------------------------------------------------------------
+def cmd_run(args) -> int:
+    from ._progress import Progress
+    from .pipeline import run
+
+    overrides = {"twist.method": args.twist_method, "twist.frame_gap": args.frame_gap}
+    from .config import load_session_config
+
+    config = load_session_config(args.config, **overrides)
+    if not config.twist_links:
+        raise InputError(f"{args.config}: no [[link]] with twist = true; nothing to measure (use 'twistcap track')")
+    recording = _open(args)
+    progress = Progress("running", len(recording))
+    session = run(recording, config, args.out, progress=progress)
+    progress.close()
+    tw = session["quality"]["twist"]
+    parts = ", ".join(f"{k}: twist estimated in {100 * v['estimated_fraction']:.0f} % of frames" for k, v in tw.items())
+    print(f"processed {session['frames_processed']} frames at {session['timing']['frames_per_second']} frames/s "
+          f"({config.twist.method}); {parts}; results in {args.out}/ (markers.csv, twist.csv, palm.csv, session.json)")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .evaluation import evaluate, format_evaluation
+    from .io.results import write_session
+
+    result = evaluate(args.out, args.truth)
+    print(format_evaluation(result))
+    write_session(args.out / "eval.json", result)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twistcap", formatter_class=_formatter,
                      description="Motion capture from one RGB-D or stereo camera: colour markers, joint "
@@ -199,6 +231,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-saturation", type=int, default=110, help="saturation a marker pixel must reach (0-255)")
     p.add_argument("--out", type=Path, help="write the TOML here instead of printing it")
     p.set_defaults(func=cmd_pick_colors)
+
+    p = _command(sub, "run", "Markers, invisible-marker flow and twist in one pass: markers.csv, twist.csv, palm.csv.",
+                 "twistcap run rec --config rec/markers.toml --out results --twist-method fit")
+    _add_recording_options(p)
+    p.add_argument("--config", type=Path, required=True, help="marker and link configuration (TOML)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--twist-method", choices=["fit", "vote"], help="measured angle (default) or the paper's vote")
+    p.add_argument("--frame-gap", type=int, help="also match frame t against t-k (k > 1) to steady slow twist")
+    p.set_defaults(func=cmd_run)
+
+    p = _command(sub, "eval", "Score a run against the ground truth of a synthetic recording.",
+                 "twistcap eval results --truth rec")
+    p.add_argument("out", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
+    p.add_argument("--truth", type=Path, required=True, help="the synthetic recording (with its truth/ folder)")
+    p.set_defaults(func=cmd_eval)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

@@ -252,6 +252,40 @@ class FlowConfig:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
 
 
+# --- twist ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TwistConfig:
+    """Flow selection around a link and the two twist estimators (see twistcap.twist)."""
+
+    method: Literal["fit", "vote"] = "fit"
+    axis_distance_m: float = 0.09  # flows starting within this distance of the marker line
+    region_radius_factor: float = 0.5  # ... and inside the sphere of this radius (x link length) about its middle
+    along_range: tuple[float, float] = (0.15, 0.95)  # ... and between these fractions of the link along it
+    marker_exclusion_m: float = 0.045  # ... and not this close to the link's markers
+    max_behind_m: float = 0.13  # ... and at most this far behind the marker line (torso, background)
+    max_in_front_m: float = 0.015  # ... and at most this far in front of it (another limb passing in front)
+    min_flows: int = 20  # fewer accepted flows: the rate is not estimated
+    inlier_m: float = 0.002  # rigid-fit residual floor for inliers (metres)
+    inlier_sigma: float = 2.5  # ... or this many robust standard deviations, if larger
+    predict_twist: bool = True  # search around points turned by the last measured rate
+    frame_gap: int = 1  # > 1: also match frame t against t-k and fuse, to lift slow twist above noise
+    smoothing: Literal["none", "kalman"] = "kalman"
+    rate_change_deg: float = 1.0  # Kalman process noise: expected change of the rate per frame (deg/frame)
+    deadband_sigma: float = 0.0  # |rate| below this many standard errors reads as no twist (0: off)
+    remove_link_motion: bool = True  # vote: False = the paper's raw local-frame flows
+    vote_threshold_m: float = 0.0008  # vote: component magnitude that casts a vote
+    vote_min_ratio: float = 0.1  # vote: smaller z bin at least this fraction of the larger
+    vote_angle_deg: float = 3.0  # vote: rotation credited per frame (the paper's constant)
+
+    def __post_init__(self) -> None:
+        _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "frame_gap",
+                  "vote_threshold_m")
+        if self.frame_gap > 10:
+            raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
+
+
 @dataclass(frozen=True)
 class SessionConfig:
     """``markers.toml``: markers, links and the per-stage settings (each table optional)."""
@@ -261,6 +295,7 @@ class SessionConfig:
     marker_radius_m: float | None = None
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
+    twist: TwistConfig = field(default_factory=TwistConfig)
 
     def __post_init__(self) -> None:
         if not self.marker:
@@ -335,5 +370,5 @@ def load_synth_config(path: str | Path | None = None, **overrides) -> SynthConfi
 
 
 __all__ = ["FlowConfig", "HCHConfig", "HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
-           "SynthConfig", "TrackerConfig", "load_session_config", "load_synth_config", "load_toml", "to_dict",
+           "SynthConfig", "TrackerConfig", "TwistConfig", "load_session_config", "load_synth_config", "load_toml", "to_dict",
            "to_toml"]

@@ -8,6 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable, Iterator
 
+import numpy as np
+
 from . import __version__
 from ._configload import to_dict
 from ._timing import StageTimer
@@ -63,6 +65,146 @@ def track(recording: Recording, config: SessionConfig, out: str | Path, *, basel
     session = _session(recording, config, "track-baseline" if baseline else "track", timer, n,
                        {"markers": marker_quality(counts, n)})
     write_session(out / "session.json", session)
+    return session
+
+
+def prefetch(frames: Iterator[Frame], depth: int = 3) -> Iterator[Frame]:
+    """Decode ahead in a background thread (image decoding releases the GIL), so that decoding of frame t+1
+    overlaps the processing of frame t on a second core. Errors are re-raised in the caller."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def worker() -> None:
+        try:
+            for frame in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(frame, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as exc:  # handed to the consumer
+            q.put(exc)
+
+    thread = threading.Thread(target=worker, name="twistcap-decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+
+
+class _TimedDecode:
+    """Frames of a recording with the time spent decoding them (in whichever thread does it)."""
+
+    def __init__(self, recording: Recording) -> None:
+        self.recording = recording
+        self.seconds = 0.0
+
+    def __iter__(self) -> Iterator[Frame]:
+        import time
+
+        for position in range(len(self.recording)):
+            t0 = time.perf_counter()
+            frame = self.recording.read(position)
+            self.seconds += time.perf_counter() - t0
+            yield frame
+
+
+def flow_roi(config: SessionConfig, observations: dict, camera, margin_px: int = 24):
+    """Pixel box covering every twist link's selection region (colour planes are converted only there)."""
+    from .twist.select import region_bbox
+
+    boxes = []
+    for link in config.twist_links:
+        a, b = observations.get(link.from_), observations.get(link.to)
+        if a is not None and b is not None and a.tracked and b.tracked:
+            box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config.twist, margin_px)
+            if box is not None:
+                boxes.append(box)
+    if not boxes:
+        return (0, 0, 0, 0)
+    return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes), max(b[3] for b in boxes))
+
+
+def run(recording: Recording, config: SessionConfig, out: str | Path, *, progress: Progress | None = None,
+        keep_flows: bool = False) -> dict:
+    """The main job: markers, invisible-marker flow and twist in one streaming pass.
+
+    Writes ``out/markers.csv``, ``out/twist.csv``, ``out/palm.csv`` and ``out/session.json`` (formats in
+    docs/formats.md). Returns the session dict.
+    """
+    from .flow import prepare_frame
+    from .io.results import PalmCsvWriter, TwistCsvWriter
+    from .markers import MarkerTracker
+    from .twist import LinkTwist
+
+    out = Path(out)
+    timer = StageTimer()
+    camera = recording.camera
+    tracker = MarkerTracker(config, camera)
+    links = [LinkTwist(link, config, camera) for link in config.twist_links]
+    counts = {m.name: 0 for m in config.marker}
+    link_stats = {link.name: {"estimated": 0, "flows": 0, "confidence": 0.0} for link in config.twist_links}
+    decode = _TimedDecode(recording)
+    n = 0
+    import time
+
+    with atomic_file(out / "markers.csv", newline="") as mh, atomic_file(out / "twist.csv", newline="") as th, \
+            atomic_file(out / "palm.csv", newline="") as ph:
+        markers_out, twist_out, palm_out = MarkerCsvWriter(mh), TwistCsvWriter(th), PalmCsvWriter(ph)
+        frames = prefetch(iter(decode))
+        while True:
+            t0 = time.perf_counter()
+            frame = next(frames, None)
+            timer.seconds["decode_wait"] = timer.seconds.get("decode_wait", 0.0) + time.perf_counter() - t0
+            if frame is None:
+                break
+            with timer.stage("markers"):
+                observations = tracker.update(frame)
+            obs = {o.name: o for o in observations}
+            with timer.stage("flow_prepare"):
+                ff = prepare_frame(frame, camera, config.flow.hch, flow_roi(config, obs, camera))
+            with timer.stage("flow_and_twist"):
+                estimates = [lt.update(ff, obs) for lt in links]
+            with timer.stage("write"):
+                markers_out.write(frame.index, frame.time_s, observations)
+                for e in estimates:
+                    twist_out.write(frame.index, frame.time_s, e.link, e.direction, e.rate_deg, e.twist_deg,
+                                    e.n_flows, e.confidence)
+                    palm_out.write(frame.index, frame.time_s, e.link, e.palm, e.palm_origin)
+                    st = link_stats[e.link]
+                    if np.isfinite(e.rate_deg):
+                        st["estimated"] += 1
+                        st["flows"] += e.n_flows
+                        st["confidence"] += e.confidence
+            for o in observations:
+                counts[o.name] += o.state == "tracked"
+            n += 1
+            if progress:
+                progress(n, len(recording))
+        quality = {"markers": marker_quality(counts, n), "twist": {
+            name: {"estimated_frames": st["estimated"], "estimated_fraction": round(st["estimated"] / max(n - 1, 1), 4),
+                   "mean_flows": round(st["flows"] / max(st["estimated"], 1), 1),
+                   "mean_confidence": round(st["confidence"] / max(st["estimated"], 1), 3)}
+            for name, st in link_stats.items()}}
+        session = _session(recording, config, "run", timer, n, quality)
+        session["timing"]["decode_seconds_in_reader_thread"] = round(decode.seconds, 4)
+        session["twist_method"] = config.twist.method
+        write_session(out / "session.json", session)
     return session
 
 

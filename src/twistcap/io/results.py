@@ -51,6 +51,51 @@ class TwistCsvWriter:
                               int(n_flows), _num(confidence, 3)])
 
 
+PALM_COLUMNS = ["frame", "time_s", "link", "qw", "qx", "qy", "qz", "x_m", "y_m", "z_m"]
+
+
+class PalmCsvWriter:
+    """Hand orientation per frame and twist link: unit quaternion (camera frame; the hand frame's x runs along
+    the link) and its origin at the link's ``to`` marker. Empty when unknown."""
+
+    def __init__(self, handle: IO[str]) -> None:
+        self.writer = csv.writer(handle, lineterminator="\n")
+        self.writer.writerow(PALM_COLUMNS)
+
+    def write(self, frame: int, time_s: float, link: str, rotation: np.ndarray, origin: np.ndarray) -> None:
+        if np.isfinite(rotation).all():
+            from ..geometry import rotation_to_quaternion
+
+            q = [f"{v:.6f}" for v in rotation_to_quaternion(rotation)]
+        else:
+            q = ["", "", "", ""]
+        o = [_num(float(v), 6) for v in origin]
+        self.writer.writerow([frame, f"{time_s:.6f}", link, *q, *o])
+
+
+def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """twist.csv -> {link: {"frame", "time_s", "direction", "rate", "twist", "n_flows", "confidence"}} (NaN empty)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    out: dict[str, dict[str, list]] = {}
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        if reader.fieldnames is None or [c for c in TWIST_COLUMNS if c not in reader.fieldnames]:
+            raise InputError(f"{path}: not a twist.csv (expected columns {', '.join(TWIST_COLUMNS)})")
+        for r in reader:
+            d = out.setdefault(r["link"], {k: [] for k in ("frame", "time_s", "direction", "rate", "twist", "n_flows",
+                                                            "confidence")})
+            d["frame"].append(int(r["frame"]))
+            d["time_s"].append(float(r["time_s"]))
+            d["direction"].append(int(r["direction"]))
+            d["rate"].append(float(r["twist_rate_deg_per_frame"]) if r["twist_rate_deg_per_frame"] else np.nan)
+            d["twist"].append(float(r["twist_deg"]) if r["twist_deg"] else np.nan)
+            d["n_flows"].append(int(r["n_flows"]))
+            d["confidence"].append(float(r["confidence"]) if r["confidence"] else np.nan)
+    return {k: {kk: np.asarray(vv) for kk, vv in v.items()} for k, v in out.items()}
+
+
 def read_markers_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, np.ndarray]]:
     """Read markers.csv into arrays.
 

@@ -1,0 +1,87 @@
+"""``twistcap eval``: score a run against the ground truth of a synthetic recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .io.results import read_markers_csv, read_twist_csv
+
+
+def score_markers(out: Path, truth) -> dict:
+    frames, _, names, data = read_markers_csv(out / "markers.csv")
+    result = {}
+    for k, name in enumerate(names):
+        if name not in truth.marker_names:
+            continue
+        j = truth.marker_names.index(name)
+        visible = truth.marker_n_px[frames, j] >= 15
+        tracked = data["tracked"][:, k]
+        err = np.linalg.norm(data["positions"][:, k] - truth.marker_centres[frames, j], axis=1)
+        result[name] = {"detection_rate": float(tracked[visible].mean()) if visible.any() else float("nan"),
+                        "rmse_mm": float(np.sqrt(np.nanmean(err[tracked] ** 2)) * 1000) if tracked.any() else float("nan")}
+    return result
+
+
+def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float = 1.0) -> dict:
+    est = read_twist_csv(out / "twist.csv")
+    result = {}
+    fps = truth.fps
+    for link, d in est.items():
+        if link not in truth.twist_increments_deg:
+            continue
+        true_rate = truth.twist_increments_deg[link][d["frame"]]
+        rate = d["rate"]
+        have = np.isfinite(rate)
+        have[0] = False  # frame 0 has no increment
+        fast = (np.abs(true_rate) >= min_rate_deg) & have
+        direction_ok = d["direction"][fast] == np.sign(true_rate[fast])
+        w = int(round(window_s * fps))
+        errors = []
+        for s in range(1, len(rate) - w + 1, max(1, w // 2)):
+            sl = slice(s, s + w)
+            if have[sl].all():
+                errors.append(abs(np.sum(rate[sl]) - np.sum(true_rate[sl])))
+        result[link] = {
+            "frames": int(len(rate)), "estimated_fraction": float(have[1:].mean()) if len(rate) > 1 else 0.0,
+            "direction_accuracy": float(direction_ok.mean()) if fast.any() else float("nan"),
+            "frames_true_rate_ge_1": int(fast.sum()),
+            "rate_rmse_deg": float(np.sqrt(np.mean((rate[have] - true_rate[have]) ** 2))) if have.any() else float("nan"),
+            "mean_abs_true_rate_deg": float(np.mean(np.abs(true_rate[have]))) if have.any() else float("nan"),
+            "window_error_median_deg": float(np.median(errors)) if errors else float("nan"),
+            "window_error_p90_deg": float(np.percentile(errors, 90)) if errors else float("nan"),
+            "final_twist_error_deg": float(d["twist"][-1] - np.sum(true_rate[1:])) if len(rate) > 1 else float("nan"),
+            "max_abs_twist_deg": float(np.nanmax(np.abs(d["twist"]))),
+        }
+    return result
+
+
+def evaluate(out: str | Path, recording: str | Path) -> dict:
+    """Marker and twist figures of the run in ``out`` against the synthetic ``recording``'s ground truth."""
+    from .synth.truth import SynthTruth
+
+    out = Path(out)
+    if not (out / "markers.csv").exists():
+        raise InputError(f"{out}: no markers.csv (run 'twistcap run' or 'twistcap track' first)")
+    truth = SynthTruth(recording)
+    result = {"markers": score_markers(out, truth)}
+    if (out / "twist.csv").exists():
+        result["twist"] = score_twist(out, truth)
+    return result
+
+
+def format_evaluation(result: dict) -> str:
+    lines = ["marker        detected   RMSE mm"]
+    for name, m in result["markers"].items():
+        lines.append(f"{name:<13} {100 * m['detection_rate']:7.2f} %  {m['rmse_mm']:7.2f}")
+    if "twist" in result:
+        lines.append("")
+        lines.append("link          direction ok   rate RMSE   1-s window error   final error   estimated")
+        lines.append("              (|true|>=1)    deg/frame   median / p90 deg   deg")
+        for link, t in result["twist"].items():
+            lines.append(f"{link:<13} {100 * t['direction_accuracy']:8.1f} %   {t['rate_rmse_deg']:9.3f}   "
+                         f"{t['window_error_median_deg']:6.2f} / {t['window_error_p90_deg']:6.2f}     "
+                         f"{t['final_twist_error_deg']:+7.2f}     {100 * t['estimated_fraction']:5.1f} %")
+    return "\n".join(lines)

@@ -1,0 +1,144 @@
+"""Twist from 3D flows: the measured angle (a robust rigid fit, split into swing and twist) and the paper's
+voting rule.
+
+The measured angle fits one rigid motion to the flows of the link's surface (RANSAC over triples, then Kabsch
+on the inliers, re-selected twice) and takes its twist component about the link axis (swing-twist split).
+A rigid fit does not depend on where the limb's rotation axis lies: markers sit on the skin, a few
+centimetres off the axis, and that offset does not enter. Its standard error comes from the linearised
+6-DoF problem with the inliers' residual scale.
+
+The voting rule (Honda, Aoki, Koshimizu): flows in the link frame (x along the link, z away from the camera)
+vote into +-x, +-y, +-z bins when a component exceeds a threshold; the link turns positively when both z
+bins have votes, the smaller holds at least 10 % of the larger, and +y outvotes -y; negatively in the
+mirrored case; otherwise not at all. The paper credits a constant angle per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import swing_twist_angle
+
+
+@dataclass(frozen=True)
+class TwistFit:
+    rate_rad: float  # twist increment, radians (NaN when not estimated)
+    stderr_rad: float
+    n_flows: int  # inliers used
+    inlier_fraction: float
+    rotation: np.ndarray  # (3, 3) fitted rigid rotation
+    translation: np.ndarray  # (3,)
+
+
+_NO_FIT = TwistFit(float("nan"), float("nan"), 0, 0.0, np.eye(3), np.zeros(3))
+
+
+def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid (R, t) minimising sum w |R p + t - q|^2 (Kabsch / Umeyama without scale)."""
+    w = np.ones(len(P)) if w is None else w
+    ws = w.sum()
+    pc = (w[:, None] * P).sum(axis=0) / ws
+    qc = (w[:, None] * Q).sum(axis=0) / ws
+    H = ((P - pc) * w[:, None]).T @ (Q - qc)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, qc - R @ pc
+
+
+def kabsch_batch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kabsch for a batch of point sets (B, K, 3) -> rotations (B, 3, 3), translations (B, 3)."""
+    pc, qc = P.mean(axis=1), Q.mean(axis=1)
+    H = np.einsum("bki,bkj->bij", P - pc[:, None], Q - qc[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("bji,bkj->bik", Vt, U)))
+    d[d == 0] = 1.0
+    D = np.zeros_like(H)
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.einsum("bji,bjk,blk->bil", Vt, D, U)
+    return R, qc - np.einsum("bij,bj->bi", R, pc)
+
+
+def ransac_inliers(start: np.ndarray, end: np.ndarray, threshold: float, iterations: int, rng) -> np.ndarray:
+    """Inliers of the best rigid motion among ``iterations`` fits to random triples of flows."""
+    n = len(start)
+    idx = rng.integers(0, n, (iterations, 3))
+    R, t = kabsch_batch(start[idx], end[idx])
+    pred = np.einsum("bij,nj->bni", R, start) + t[:, None, :]
+    inl = np.linalg.norm(pred - end[None], axis=2) <= threshold
+    return inl[np.argmax(inl.sum(axis=1))]
+
+
+def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None) -> TwistFit:
+    """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
+
+    RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
+    match); Kabsch on its inliers is then refined by re-selecting inliers twice.
+    """
+    n = len(start)
+    if n < config.min_flows:
+        return _NO_FIT
+    rng = np.random.default_rng(0) if rng is None else rng
+    inliers = ransac_inliers(start, end, 1.5 * config.inlier_m, 64, rng)
+    if inliers.sum() < config.min_flows:
+        inliers = np.ones(n, dtype=bool)
+    for _ in range(3):  # fit, keep the inliers, refit
+        R, t = kabsch(start[inliers], end[inliers])
+        resid = np.linalg.norm(start @ R.T + t - end, axis=1)
+        scale = 1.4826 * float(np.median(resid[inliers]))
+        new = resid <= max(config.inlier_m, config.inlier_sigma * scale)
+        if new.sum() < config.min_flows:
+            break
+        if np.array_equal(new, inliers):
+            break
+        inliers = new
+    R, t = kabsch(start[inliers], end[inliers])
+    rate = swing_twist_angle(R, axis)
+    stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
+    return TwistFit(rate, stderr, int(inliers.sum()), float(inliers.mean()), R, t)
+
+
+def _twist_stderr(P: np.ndarray, Q: np.ndarray, R: np.ndarray, t: np.ndarray, axis: np.ndarray) -> float:
+    """Standard error of the twist from the linearised rigid fit: residuals r = theta x (p - c) + delta."""
+    Pp = P @ R.T + t
+    r = Q - Pp
+    d = Pp - Pp.mean(axis=0)
+    n = len(P)
+    A = np.zeros((3 * n, 6))
+    A[0::3, 1], A[0::3, 2] = d[:, 2], -d[:, 1]
+    A[1::3, 0], A[1::3, 2] = -d[:, 2], d[:, 0]
+    A[2::3, 0], A[2::3, 1] = d[:, 1], -d[:, 0]
+    A[0::3, 3] = A[1::3, 4] = A[2::3, 5] = 1.0
+    sigma2 = float(np.sum(r * r)) / max(3 * n - 6, 1)
+    try:
+        cov = np.linalg.inv(A.T @ A) * sigma2
+    except np.linalg.LinAlgError:
+        return float("nan")
+    return float(np.sqrt(max(axis @ cov[:3, :3] @ axis, 0.0)))
+
+
+@dataclass(frozen=True)
+class Votes:
+    counts: dict  # '+x', '-x', '+y', '-y', '+z', '-z' -> int
+    direction: int
+
+
+def vote(local_flows: np.ndarray, config) -> Votes:
+    """The paper's rule on (N, 3) flows expressed in the link frame (x_L, y_L, z_L)."""
+    thr = config.vote_threshold_m
+    counts = {}
+    for k, axis in enumerate("xyz"):
+        c = local_flows[:, k]
+        counts[f"+{axis}"] = int(np.sum(c > thr))
+        counts[f"-{axis}"] = int(np.sum(c < -thr))
+    zp, zm = counts["+z"], counts["-z"]
+    direction = 0
+    if zp > 0 and zm > 0 and min(zp, zm) >= config.vote_min_ratio * max(zp, zm):
+        if counts["-y"] < counts["+y"]:
+            direction = 1
+        elif counts["+y"] < counts["-y"]:
+            direction = -1
+    return Votes(counts, direction)

@@ -1,0 +1,201 @@
+"""Twist of one link through a recording: the stateful part (last rate, cumulative twist, palm frame).
+
+Per frame: select the link's surface points in the previous frame, predict where each will be (the link's
+rigid motion from its markers, turned by the last measured rate about the estimated limb axis), match them
+by HCH, and estimate the twist increment (robust rigid fit, or the paper's vote). Optionally the rate is
+smoothed by a scalar Kalman filter, and with ``frame_gap`` k > 1 the cumulative twist is also estimated
+against frame t-k (a k-times larger motion over the same flow noise) and the two are averaged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import LinkSpec, SessionConfig
+from ..flow import hch_flow, sample_markers
+from ..flow.hch import FlowFrame
+from ..geometry import axis_angle_matrix, minimal_rotation, normalize, rigid
+from ..types import CameraModel, Flow3D, MarkerObservation
+from .estimate import fit_twist, vote
+from .link import link_frame, link_motion
+from .select import link_region
+
+STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
+
+
+@dataclass(frozen=True, eq=False)
+class TwistEstimate:
+    """One link, one frame. ``rate_deg`` is NaN when it could not be estimated (e.g. a marker lost)."""
+
+    link: str
+    direction: int
+    rate_deg: float
+    twist_deg: float
+    n_flows: int
+    confidence: float
+    measured_rate_deg: float  # before smoothing
+    stderr_deg: float
+    palm: np.ndarray  # (3, 3) hand frame: the link frame carried along and turned by the twist (NaN if unknown)
+    palm_origin: np.ndarray  # (3,) the link's ``to`` marker
+    flow: Flow3D | None = None
+
+
+class LinkTwist:
+    def __init__(self, link: LinkSpec, session: SessionConfig, camera: CameraModel) -> None:
+        self.link = link
+        self.others = [(o.from_, o.to) for o in session.link if o.name != link.name]
+        self.config = session.twist
+        self.flow_config = session.flow
+        self.camera = camera
+        self.rate = 0.0  # radians per frame, filtered
+        self.rate_var = (math.radians(10.0)) ** 2  # unknown at first
+        self.have_rate = False
+        self.twist = 0.0  # radians, cumulative
+        self.palm: np.ndarray | None = None
+        self.history: deque = deque(maxlen=self.config.frame_gap + 1)  # (ff, from, to, twist) per frame
+
+    def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
+        a, b = observations.get(self.link.from_), observations.get(self.link.to)
+        if a is None or b is None or not (a.tracked and b.tracked):
+            return None
+        return np.asarray(a.position, float), np.asarray(b.position, float)
+
+    def _flow(self, ff_a: FlowFrame, ff_b: FlowFrame, ends_a, ends_b, turn_rad: float, others_a
+              ) -> tuple[Flow3D, np.ndarray]:
+        A0, B0 = ends_a
+        A1, B1 = ends_b
+        mask = link_region(ff_a.points, A0, B0, self.camera, self.config, others_a)
+        pixels = sample_markers(ff_a, mask, self.flow_config)
+        T = link_motion(A0, B0, A1, B1)
+        raw = ff_a.points[pixels[:, 1], pixels[:, 0]].astype(np.float64)
+        pred = raw
+        if self.config.predict_twist and turn_rad and len(raw):
+            pred = rotate_about_limb(raw, A0, B0, turn_rad)
+        pred = pred @ T[:3, :3].T + T[:3, 3]
+        return hch_flow(ff_a, ff_b, pixels, self.camera, self.flow_config, predicted=pred), T
+
+    def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
+        """Estimate the twist increment from the previous frame given to :meth:`update` to this one."""
+        c = self.config
+        ends = self._ends(observations)
+        others = [(np.asarray(observations[a].position, float), np.asarray(observations[b].position, float))
+                  for a, b in self.others if a in observations and b in observations
+                  and observations[a].tracked and observations[b].tracked]
+        prev = self.history[-1] if self.history else None
+        self.history.append((ff, ends, self.twist, others))
+        nan3 = np.full((3, 3), np.nan)
+        if ends is None or prev is None or prev[1] is None:
+            # No increment: keep the cumulative twist, let the rate's uncertainty grow.
+            self.rate_var += math.radians(c.rate_change_deg) ** 2
+            self.history[-1] = (ff, ends, self.twist, others)
+            origin = ends[1] if ends is not None else np.full(3, np.nan)
+            if ends is not None and self.palm is None:
+                self.palm = link_frame(*ends)
+            return TwistEstimate(self.link.name, 0, float("nan"), math.degrees(self.twist), 0, 0.0, float("nan"),
+                                 float("nan"), self.palm if self.palm is not None else nan3, origin)
+        ff_prev, ends_prev, _, others_prev = prev
+        if self.palm is None:
+            self.palm = link_frame(*ends_prev)
+        x0 = normalize(ends_prev[1] - ends_prev[0])
+        flow, T = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
+        v = flow.valid
+        if c.method == "vote":
+            rate, stderr, n_used, conf = self._vote(flow, T, ends_prev)
+            measured = rate
+        else:
+            fit = fit_twist(flow.start[v], flow.end[v], x0, c)
+            measured, stderr, n_used = fit.rate_rad, fit.stderr_rad * STDERR_INFLATION, fit.n_flows
+            rate = self._smooth(measured, stderr)
+            if c.frame_gap > 1 and np.isfinite(rate):
+                rate = self._fuse_gap(ff, ends, rate)
+            if np.isfinite(rate) and c.deadband_sigma > 0 and abs(rate) < c.deadband_sigma * stderr:
+                rate = 0.0
+            conf = 0.0 if not np.isfinite(rate) else fit.inlier_fraction * min(1.0, n_used / 100.0) / (
+                1.0 + (math.degrees(stderr) / 0.5) ** 2)
+        if np.isfinite(rate):
+            self.twist += rate
+        self.history[-1] = (ff, ends, self.twist, others)
+        x1 = normalize(ends[1] - ends[0])
+        turn = rate if np.isfinite(rate) else 0.0
+        self.palm = axis_angle_matrix(x1, turn) @ minimal_rotation(x0, x1) @ self.palm
+        rate_deg = math.degrees(rate) if np.isfinite(rate) else float("nan")
+        direction = 0 if not np.isfinite(rate) or abs(rate_deg) < 0.1 else int(np.sign(rate_deg))
+        return TwistEstimate(self.link.name, direction, rate_deg, math.degrees(self.twist), int(n_used), float(conf),
+                             math.degrees(measured) if np.isfinite(measured) else float("nan"),
+                             math.degrees(stderr) if np.isfinite(stderr) else float("nan"), self.palm.copy(), ends[1],
+                             flow)
+
+    def _smooth(self, measured: float, stderr: float) -> float:
+        """Scalar Kalman filter on the rate (constant-rate model); measurements that disagree with the
+        prediction by more than 5 sigma are treated as outliers."""
+        if not np.isfinite(measured):
+            self.rate_var += math.radians(self.config.rate_change_deg) ** 2
+            return float("nan")
+        if self.config.smoothing == "none" or not np.isfinite(stderr):
+            self.rate, self.have_rate = measured, True
+            return measured
+        q = math.radians(self.config.rate_change_deg) ** 2
+        P = self.rate_var + q
+        R = stderr ** 2
+        if self.have_rate and abs(measured - self.rate) > 5.0 * math.sqrt(P + R):
+            self.rate_var = P
+            return self.rate
+        gain = P / (P + R)
+        self.rate = self.rate + gain * (measured - self.rate) if self.have_rate else measured
+        self.rate_var = (1.0 - gain) * P if self.have_rate else R
+        self.have_rate = True
+        return self.rate
+
+    def _fuse_gap(self, ff: FlowFrame, ends, rate: float) -> float:
+        """Average the cumulative twist reached via the previous frame with the one reached by matching
+        frame t-k directly; return the increment that lands on the average."""
+        k = self.config.frame_gap
+        if len(self.history) <= k:
+            return rate
+        ff_k, ends_k, twist_k, others_k = self.history[0]
+        if ends_k is None:
+            return rate
+        flow, _ = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k)
+        fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], normalize(ends_k[1] - ends_k[0]), self.config)
+        if not np.isfinite(fit.rate_rad):
+            return rate
+        via_gap = twist_k + fit.rate_rad
+        via_prev = self.twist + rate
+        return 0.5 * (via_gap + via_prev) - self.twist
+
+    def _vote(self, flow: Flow3D, T: np.ndarray, ends_prev) -> tuple[float, float, int, float]:
+        v = flow.valid
+        if v.sum() < self.config.min_flows:
+            return float("nan"), float("nan"), int(v.sum()), 0.0
+        L = link_frame(*ends_prev)
+        if self.config.remove_link_motion:
+            moved = flow.start[v] @ T[:3, :3].T + T[:3, 3]
+            residual = (flow.end[v] - moved) @ T[:3, :3]  # back in the previous frame's orientation
+        else:
+            residual = flow.end[v] - flow.start[v]
+        votes = vote(residual @ L, self.config)
+        z = votes.counts["+z"] + votes.counts["-z"]
+        conf = 0.0 if z == 0 else abs(votes.counts["+y"] - votes.counts["-y"]) / max(
+            votes.counts["+y"] + votes.counts["-y"], 1)
+        return votes.direction * math.radians(self.config.vote_angle_deg), float("nan"), int(v.sum()), conf
+
+
+def rotate_about_limb(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, angle: float) -> np.ndarray:
+    """Turn (N, 3) limb surface points by ``angle`` about the limb's axis, estimated from the points: parallel
+    to the marker line, through their centroid moved away from the camera by pi/4 of the half-width (the
+    centroid of the visible half of a cylinder lies that far in front of its axis)."""
+    L = link_frame(from_pt, to_pt)
+    x, y, z = L[:, 0], L[:, 1], L[:, 2]
+    centroid = points.mean(axis=0)
+    ys = (points - centroid) @ y
+    half_width = 0.5 * float(np.percentile(ys, 95) - np.percentile(ys, 5)) if len(ys) > 4 else 0.03
+    centre = centroid + (math.pi / 4.0) * half_width * z
+    R = axis_angle_matrix(x, angle)
+    return (points - centre) @ R.T + centre
+
+
+__all__ = ["LinkTwist", "TwistEstimate", "rigid"]
