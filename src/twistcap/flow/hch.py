@@ -79,6 +79,9 @@ class FlowFrame:
     index: int = 0
     cache: DescriptorCache | None = None
     lightness: np.ndarray | None = None  # (H, W) uint8 contiguous copy of colors[..., 0] (for Lucas-Kanade)
+    lightness_f32: np.ndarray | None = None  # the same as float32, and its gradients (inside the ROI only)
+    gradient_x: np.ndarray | None = None
+    gradient_y: np.ndarray | None = None
 
 
 def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
@@ -96,9 +99,17 @@ def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
             planes[v0:v1, u0:u1] = cv2.cvtColor(color, cv2.COLOR_RGB2Lab)
         else:
             planes[v0:v1, u0:u1] = cv2.cvtColor(color, cv2.COLOR_RGB2HSV)[..., [2, 0, 1]]
+    from .lk import gradients
+
     points = np.ascontiguousarray(frame.points, dtype=np.float32)
+    light = np.ascontiguousarray(planes[..., 0])
+    light_f = light.astype(np.float32)
+    gx = np.zeros_like(light_f)
+    gy = np.zeros_like(light_f)
+    if color.size:
+        gx[v0:v1, u0:u1], gy[v0:v1, u0:u1] = gradients(light_f[v0:v1, u0:u1])
     return FlowFrame(points, planes, ray_map(camera), float(camera.fx), frame.index,
-                     DescriptorCache(points.shape[:2], config), np.ascontiguousarray(planes[..., 0]))
+                     DescriptorCache(points.shape[:2], config), light, light_f, gx, gy)
 
 
 def descriptor_length(config: HCHConfig) -> int:

@@ -170,6 +170,15 @@ def _lightness_u8(ff: FlowFrame) -> np.ndarray:
     return ff.lightness if ff.lightness is not None else np.ascontiguousarray(ff.colors[..., 0])
 
 
+def _float_planes(ff: FlowFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lightness as float32 and its gradients (prepared once per frame by prepare_frame)."""
+    if ff.lightness_f32 is not None:
+        return ff.lightness_f32, ff.gradient_x, ff.gradient_y
+    light = _lightness_u8(ff).astype(np.float32)
+    gx, gy = gradients(light)
+    return light, gx, gy
+
+
 def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
     """Half size of the Lucas-Kanade window: configured, or the HCH radius at that depth (3 to 15 pixels)."""
     if config.lk_half_window_px > 0:
@@ -199,28 +208,19 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
         sel = sel[jump <= config.lk_depth_jump_m]
     if not len(sel):
         return out, ok, edge
-    win = (2 * half + 1, 2 * half + 1)
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
     # Forward: masked, zero-mean Lucas-Kanade from the HCH match (twistcap.flow.lk explains why not OpenCV's).
-    # Gradients only where the windows are.
-    u0 = max(int(pixels[sel, 0].min()) - half - 2, 0)
-    v0 = max(int(pixels[sel, 1].min()) - half - 2, 0)
-    u1 = min(int(pixels[sel, 0].max()) + half + 3, la.shape[1])
-    v1 = min(int(pixels[sel, 1].max()) + half + 3, la.shape[0])
-    template = np.zeros(la.shape, dtype=np.float32)
-    template[v0:v1, u0:u1] = la[v0:v1, u0:u1]
-    gx = np.zeros_like(template)
-    gy = np.zeros_like(template)
-    gx[v0:v1, u0:u1], gy[v0:v1, u0:u1] = gradients(template[v0:v1, u0:u1])
+    template, gx, gy = _float_planes(ff_a)
+    image = _float_planes(ff_b)[0]
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
-    K.masked_lk(template, gx, gy, lb.astype(np.float32), ff_a.points, pixels[sel].astype(np.int64),
+    K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
                 refined, status)
     p1 = np.where(status[:, None], refined, end_uv[sel]).astype(np.float32).reshape(-1, 1, 2)
     # Backward run from where the forward run ended, with no knowledge of the start (pyramidal, so that it
     # can travel the whole displacement): it must find its own way back.
-    back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=win, maxLevel=3,
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=(9, 9), maxLevel=2,
                                                     criteria=criteria)
     p1 = p1.reshape(-1, 2).astype(np.float64)
     fb = np.hypot(*(back.reshape(-1, 2) - pixels[sel]).T)
@@ -263,10 +263,11 @@ def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.nd
     cell, best score first), at most ``max_markers``. Returns (M, 2) int (u, v)."""
     if mask.shape != ff.points.shape[:2]:
         raise ShapeError("mask", f"{ff.points.shape[:2]}", mask.shape)
-    mask = mask & np.isfinite(ff.points[..., 2])
-    if not mask.any():
-        return np.zeros((0, 2), dtype=np.int64)
     vs, us = np.nonzero(mask)
+    finite = np.isfinite(ff.points[vs, us, 2])
+    vs, us = vs[finite], us[finite]
+    if not len(vs):
+        return np.zeros((0, 2), dtype=np.int64)
     bbox = (int(us.min()), int(us.max()) + 1, int(vs.min()), int(vs.max()) + 1)
     score = texture_score(ff, bbox, shape_weight=config.shape_weight)[vs - bbox[2], us - bbox[0]]
     keep = score >= max(1.0, config.texture_quality * score.max())

@@ -82,7 +82,7 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     if n < config.min_flows:
         return _NO_FIT
     rng = np.random.default_rng(0) if rng is None else rng
-    inliers = ransac_inliers(start, end, 1.5 * config.inlier_m, 64, rng)
+    inliers = ransac_inliers(start, end, 1.5 * config.inlier_m, 32, rng)
     if inliers.sum() < config.min_flows:
         inliers = np.ones(n, dtype=bool)
     for _ in range(3):  # fit, keep the inliers, refit

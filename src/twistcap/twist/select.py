@@ -46,28 +46,36 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
     if box is None:
         return mask
     u0, u1, v0, v1 = box
-    p = points[v0:v1, u0:u1].astype(np.float64)
+    sub = points[v0:v1, u0:u1]
+    # Cheap tests on every pixel first, the rest on the survivors only.
     axis = normalize(to_pt - from_pt)
     length = float(np.linalg.norm(to_pt - from_pt))
-    mid = 0.5 * (from_pt + to_pt)
+    mid = (0.5 * (from_pt + to_pt)).astype(np.float32)
+    d_mid = sub - mid
+    with np.errstate(invalid="ignore"):
+        near = np.einsum("hwk,hwk->hw", d_mid, d_mid) <= (config.region_radius_factor * length) ** 2
+    rows, cols = np.nonzero(near)
+    p = sub[rows, cols].astype(np.float64)
     rel = p - from_pt
     along = rel @ axis
-    radial = rel - along[..., None] * axis
-    dist = np.linalg.norm(radial, axis=-1)
-    # depth of each point relative to the marker line, along the viewing direction
-    foot = from_pt + along[..., None] * axis
-    view = foot / np.linalg.norm(foot, axis=-1, keepdims=True)
-    behind = np.sum((p - foot) * view, axis=-1)
-    with np.errstate(invalid="ignore"):
-        ok = (dist <= config.axis_distance_m) & (np.linalg.norm(p - mid, axis=-1) <= config.region_radius_factor * length)
-        # The neighbouring segment leaves the joint at an angle, so it stays near the joint's end of the axis.
-        ok &= (along >= config.along_range[0] * length) & (along <= config.along_range[1] * length)
-        ok &= (behind <= config.max_behind_m) & (behind >= -config.max_in_front_m)
-        ok &= np.linalg.norm(p - from_pt, axis=-1) > config.marker_exclusion_m
-        ok &= np.linalg.norm(p - to_pt, axis=-1) > config.marker_exclusion_m
-        if len(others):
-            own = _distance_to_segment(p, from_pt, to_pt)
-            for a, b in others:
-                ok &= own <= _distance_to_segment(p, a, b)
-    mask[v0:v1, u0:u1] = ok
+    radial = rel - along[:, None] * axis
+    dist = np.sqrt(np.einsum("nk,nk->n", radial, radial))
+    foot = from_pt + along[:, None] * axis
+    view = foot / np.linalg.norm(foot, axis=1, keepdims=True)
+    behind = np.einsum("nk,nk->n", p - foot, view)  # depth relative to the marker line, along the view
+    ok = (dist <= config.axis_distance_m) & (behind <= config.max_behind_m) & (behind >= -config.max_in_front_m)
+    # The neighbouring segment leaves the joint at an angle, so it stays near the joint's end of the axis.
+    ok &= (along >= config.along_range[0] * length) & (along <= config.along_range[1] * length)
+    ok &= np.linalg.norm(p - from_pt, axis=1) > config.marker_exclusion_m
+    ok &= np.linalg.norm(p - to_pt, axis=1) > config.marker_exclusion_m
+    if len(others) and ok.any():
+        idx = np.nonzero(ok)[0]
+        own = _distance_to_segment(p[idx], from_pt, to_pt)
+        for a, b in others:
+            keep = own <= _distance_to_segment(p[idx], a, b)
+            idx, own = idx[keep], own[keep]
+        ok[:] = False
+        ok[idx] = True
+    mask[v0 + rows[ok], u0 + cols[ok]] = True
     return mask
+

@@ -1,0 +1,93 @@
+"""Twist: the measured angle and the paper's vote on synthetic arms and on arms driven by real motion capture;
+speed of the whole `twistcap run`.
+
+    python benchmarks/bench_twist.py [--quick]
+
+Synthetic: both arms, forearm twist +-70 deg at 0.3, 0.6 and 1.0 Hz while shoulders and elbows move, 30 fps,
+noise as in the marker benchmark (depth 0.0015 z^2, lighting +-30 %). Real motion: the tennis serve (OptiTrack),
+a Qualisys walk and a Vicon walk from ../shared/data/mocap, rendered at 60 fps. Also: an arm that swings and
+bends without twisting (3 s), and a plain sleeve (shape cues only).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from _common import OUT, SHARED, recording, save, table
+from twistcap.config import load_session_config
+from twistcap.evaluation import score_markers, score_twist
+from twistcap.io import open_recording
+from twistcap.pipeline import run
+from twistcap.synth import SynthTruth
+
+MOCAP = SHARED / "mocap"
+
+
+def scenes(quick: bool) -> dict[str, dict]:
+    n = 90 if quick else 180
+    s = {
+        "twist 0.3 Hz": dict(frames=n, **{"parametric.twist_hz": 0.3}),
+        "twist 0.6 Hz": dict(frames=n, **{"parametric.twist_hz": 0.6}),
+        "twist 1.0 Hz": dict(frames=n, **{"parametric.twist_hz": 1.0}),
+        "no twist (3 s)": dict(frames=90, **{"parametric.twist_amplitude_deg": 0.0}),
+        "plain sleeve 0.6 Hz": dict(frames=n, sleeve="plain", **{"parametric.twist_hz": 0.6}),
+    }
+    if MOCAP.exists():
+        s["tennis serve (60 fps)"] = dict(frames=180 if quick else 360, fps=60.0, motion="c3d",
+                                          motion_file=str(MOCAP / "kinematics_tennis_serve.c3d"), c3d_start_s=3.0)
+        s["Qualisys walk (60 fps)"] = dict(frames=100, fps=60.0, motion="c3d", motion_file=str(MOCAP / "Qualisys.c3d"))
+        s["Vicon walk (60 fps)"] = dict(frames=160, fps=60.0, motion="c3d",
+                                        motion_file=str(MOCAP / "Movement_trial.c3d"))
+    return s
+
+
+def run_one(name: str, path: Path, method: str, extra: dict | None = None) -> dict:
+    config = load_session_config(path / "markers.toml", **{"twist.method": method, **(extra or {})})
+    out = OUT / "runs" / f"{path.name}-{method}"
+    session = run(open_recording(path), config, out)
+    truth = SynthTruth(path)
+    return {"twist": score_twist(out, truth), "markers": score_markers(out, truth), "session": session}
+
+
+def main() -> int:
+    quick = "--quick" in sys.argv
+    results = {}
+    for name, overrides in scenes(quick).items():
+        path = recording("twist-" + name.split(" (")[0].replace(" ", "_").replace(".", ""), **overrides)
+        results[name] = {m: run_one(name, path, m) for m in ("fit", "vote")}
+        if name.startswith("plain"):
+            results[name]["fit-parabola"] = run_one(name, path, "fit", {"flow.refine": "parabola",
+                                                                       "flow.shape_weight": 1.0})
+    summary = {}
+    rows = []
+    for name, by_method in results.items():
+        for method, res in by_method.items():
+            for link, t in res["twist"].items():
+                summary.setdefault(name, {}).setdefault(method, {})[link] = t
+                rows.append((name, method, link, f"{100 * t['direction_accuracy']:.1f} %" if t["frames_true_rate_ge_1"]
+                             else "-", f"{t['rate_rmse_deg']:.2f}", f"{t['mean_abs_true_rate_deg']:.2f}",
+                             f"{t['window_error_median_deg']:.1f}", f"{t['max_abs_twist_deg']:.1f}" if
+                             name.startswith("no twist") else "", f"{100 * t['estimated_fraction']:.0f} %"))
+    print(table(rows, ("recording", "method", "link", "direction ok (|true|>=1)", "rate RMSE deg/frame",
+                       "mean |true| deg/frame", "1-s window error median deg", "max |twist| deg",
+                       "estimated")))
+    # speed of the whole run (decoding included) on the 0.6 Hz recording, fit method
+    sess = results["twist 0.6 Hz"]["fit"]["session"]
+    timing = sess["timing"]
+    print(f"\nrun speed (twist 0.6 Hz, {sess['frames_processed']} frames, fit, decoding in a reader thread): "
+          f"{timing['frames_per_second']} frames/s; ms per frame: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in timing["ms_per_frame"].items())
+          + f"; decoding itself {1000 * timing['decode_seconds_in_reader_thread'] / sess['frames_processed']:.2f} "
+          f"ms per frame in the reader thread")
+    save("twist", {"summary": summary, "speed": timing})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
