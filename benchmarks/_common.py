@@ -19,7 +19,11 @@ def recording(name: str, **overrides) -> Path:
     from twistcap.config import load_synth_config
     from twistcap.synth import synthesize
 
-    key = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode()).hexdigest()[:10]
+    # The key covers the overrides and the renderer's source, so a change to either renders anew.
+    import twistcap.synth as synth_pkg
+
+    sources = b"".join(p.read_bytes() for p in sorted(Path(synth_pkg.__file__).parent.glob("*.py")))
+    key = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode() + sources).hexdigest()[:10]
     path = OUT / "recordings" / f"{name}-{key}"
     if not (path / "truth" / "scene.npz").exists():
         t0 = time.perf_counter()

@@ -100,6 +100,7 @@ class SynthConfig:
     c3d_up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+z"
     c3d_distance_m: float = 0.0  # 0 = fit the arms into the image
     c3d_in_place: bool = True
+    c3d_azimuth_deg: float = 0.0  # turn the subject about the vertical by this much from facing the camera
     parametric: ParametricMotion = field(default_factory=ParametricMotion)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     marker_radius_m: float = 0.02
@@ -260,18 +261,20 @@ class TwistConfig:
     """Flow selection around a link and the two twist estimators (see twistcap.twist)."""
 
     method: Literal["fit", "vote"] = "fit"
-    axis_distance_m: float = 0.09  # flows starting within this distance of the marker line
+    axis_distance_m: float = 0.1  # flows starting within this distance of the marker line
     region_radius_factor: float = 0.5  # ... and inside the sphere of this radius (x link length) about its middle
     along_range: tuple[float, float] = (0.15, 0.95)  # ... and between these fractions of the link along it
     marker_exclusion_m: float = 0.045  # ... and not this close to the link's markers
-    max_behind_m: float = 0.13  # ... and at most this far behind the marker line (torso, background)
-    max_in_front_m: float = 0.015  # ... and at most this far in front of it (another limb passing in front)
+    max_behind_m: float = 0.085  # ... at most this far behind the marker line: the limb's axis lies ~6 cm
+    #                              behind markers of 2 cm radius, its silhouette no farther (torso, background)
+    max_in_front_m: float = 0.015  # ... at most this far in front of it (another limb passing in front)
+    max_lateral_m: float = 0.055  # ... and at most this far to either side of it (a limb radius and a margin)
     min_flows: int = 20  # fewer accepted flows: the rate is not estimated
     inlier_m: float = 0.002  # rigid-fit residual floor for inliers (metres)
     inlier_sigma: float = 2.5  # ... or this many robust standard deviations, if larger
     predict_twist: bool = True  # search around points turned by the last measured rate
-    frame_gap: int = 1  # > 1: also match frame t against t-k and fuse, to lift slow twist above noise
-    smoothing: Literal["none", "kalman"] = "kalman"
+    frame_gap: int = 2  # > 1: also match frame t against t-k and fuse, to lift slow twist above noise
+    smoothing: Literal["none", "kalman"] = "none"  # kalman: see rate_change_deg (tried; not better here)
     rate_change_deg: float = 1.0  # Kalman process noise: expected change of the rate per frame (deg/frame)
     deadband_sigma: float = 0.0  # |rate| below this many standard errors reads as no twist (0: off)
     remove_link_motion: bool = True  # vote: False = the paper's raw local-frame flows

@@ -146,6 +146,9 @@ def _blob_position(points, rows, cols, radius, outlier_m, iterations):
         c = c + step
         if step[0] ** 2 + step[1] ** 2 + step[2] ** 2 < 1e-14:
             break
+    d0, d1, d2 = c[0] - mean[0], c[1] - mean[1], c[2] - mean[2]
+    if not d0 * d0 + d1 * d1 + d2 * d2 <= radius * radius:  # a sliver sent the fit astray: keep the shift
+        return mean + (2.0 * radius / 3.0) * mean / norm
     return c
 
 

@@ -86,4 +86,8 @@ def marker_position(points: np.ndarray, *, radius_m: float | None = None, outlie
     if radius_m is None or len(pts) < 6:
         return mean
     ray = mean / float(np.sqrt(mean @ mean))
-    return fit_sphere_known_radius(pts, radius_m, mean + (2.0 * radius_m / 3.0) * ray)
+    start = mean + (2.0 * radius_m / 3.0) * ray
+    centre = fit_sphere_known_radius(pts, radius_m, start)
+    # A sliver of a sphere (a marker almost hidden) can send the fit astray: the centre cannot lie farther
+    # than a radius from the points' mean. Keep the plain shift then.
+    return centre if float(np.linalg.norm(centre - mean)) <= radius_m else start

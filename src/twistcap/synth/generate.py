@@ -38,7 +38,8 @@ def build_motion(config) -> SceneMotion:
     else:
         motion = motion_from_c3d(config.motion_file, config.fps, start_s=config.c3d_start_s,
                                  duration_s=(config.frames - 1) / config.fps, up=config.c3d_up,
-                                 distance_m=config.c3d_distance_m or None, in_place=config.c3d_in_place)
+                                 distance_m=config.c3d_distance_m or None, in_place=config.c3d_in_place,
+                                 azimuth_deg=config.c3d_azimuth_deg)
     return _truncate(motion, config.frames)
 
 

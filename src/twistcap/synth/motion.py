@@ -262,14 +262,15 @@ def _c3d_axes(up: str) -> np.ndarray:
 
 
 def motion_from_c3d(path: str | Path, fps: float, *, start_s: float = 0.0, duration_s: float | None = None,
-                    up: str = "+z", distance_m: float | None = None, in_place: bool = True,
+                    up: str = "+z", distance_m: float | None = None, in_place: bool = True, azimuth_deg: float = 0.0,
                     image_half_fov: tuple[float, float] = (0.55, 0.42)) -> SceneMotion:
     """Arms driven by real optical motion capture.
 
     Shoulder, elbow and wrist markers (Plug-in-Gait ``RSHO/RELB/RWRA/RWRB``, ISB-style
     ``R_SAJ/R_HLE/R_HME/R_RSP/R_UHE``, optionally prefixed ``Subject:``) give the joint centres; the
     radial-minus-ulnar wrist vector gives the forearm's material reference. Segment lengths are fixed
-    to their medians so that the limbs stay rigid. The subject is turned to face the camera, placed
+    to their medians so that the limbs stay rigid. The subject is turned to face the camera (on average
+    over the span, then by ``azimuth_deg`` about the vertical), placed
     so the arms stay in view, and (``in_place``) the slow drift of the trunk is removed so that a
     walking subject walks on the spot. Data are resampled to ``fps`` with cubic splines.
     """
@@ -330,6 +331,7 @@ def motion_from_c3d(path: str | Path, fps: float, *, start_s: float = 0.0, durat
         raise InputError(f"{path}: both shoulders are needed to face the subject to the camera")
     right -= np.dot(right, up_vec) * up_vec
     right /= np.linalg.norm(right)
+    right = axis_angle_matrix(up_vec, np.radians(azimuth_deg)) @ right  # seen from another side
     forward = np.cross(-right, up_vec)
     world_from_subject = np.stack([-right, up_vec, forward], axis=-1)  # left, up, forward
     cam_from_world = _FACING @ world_from_subject.T  # a rotation: both frames are right-handed

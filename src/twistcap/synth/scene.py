@@ -131,11 +131,14 @@ class SceneModel:
         Rt = self.motion.torso_rotation
         local = normalize(np.array([0.0, 1.0, 0.35])) * (SHOULDER_SPHERE + r_m + MARKER_CLEARANCE)
         sh_centre = arm.shoulder + np.einsum("tij,j->ti", Rt, local)
-        # Elbow and wrist markers: on the camera side at frame 0, fixed in the untwisted forearm frame.
+        # Elbow and wrist markers: fixed in the untwisted forearm frame, on the side the camera sees most of the
+        # time (the mean, in that frame, of the direction towards the camera over the recording).
         def camera_side(joint_pos: np.ndarray, tilt_deg: float) -> np.ndarray:
-            view = -joint_pos[0]
-            view = view - np.dot(view, P[0][:, 0]) * P[0][:, 0]
-            local = P[0].T @ normalize(view)
+            view = normalize(-joint_pos)
+            view = view - np.sum(view * P[:, :, 0], axis=1, keepdims=True) * P[:, :, 0]
+            local = np.einsum("tji,tj->ti", P, normalize(view)).mean(axis=0)
+            local[0] = 0.0
+            local = local / np.linalg.norm(local)
             turn = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(tilt_deg))
             return turn @ local
 

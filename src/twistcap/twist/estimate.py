@@ -62,14 +62,17 @@ def kabsch_batch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, qc - np.einsum("bij,bj->bi", R, pc)
 
 
-def ransac_inliers(start: np.ndarray, end: np.ndarray, threshold: float, iterations: int, rng) -> np.ndarray:
-    """Inliers of the best rigid motion among ``iterations`` fits to random triples of flows."""
+def ransac_inliers(start: np.ndarray, end: np.ndarray, threshold: float, iterations: int, rng,
+                   score_points: int = 120) -> np.ndarray:
+    """Inliers of the best rigid motion among ``iterations`` fits to random triples of flows (hypotheses are
+    scored on a random subset of ``score_points`` flows, the winner on all)."""
     n = len(start)
     idx = rng.integers(0, n, (iterations, 3))
     R, t = kabsch_batch(start[idx], end[idx])
-    pred = np.einsum("bij,nj->bni", R, start) + t[:, None, :]
-    inl = np.linalg.norm(pred - end[None], axis=2) <= threshold
-    return inl[np.argmax(inl.sum(axis=1))]
+    probe = rng.choice(n, min(n, score_points), replace=False)
+    pred = np.einsum("bij,nj->bni", R, start[probe]) + t[:, None, :]
+    best = int(np.argmax((np.linalg.norm(pred - end[probe][None], axis=2) <= threshold).sum(axis=1)))
+    return np.linalg.norm(start @ R[best].T + t[best] - end, axis=1) <= threshold
 
 
 def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None) -> TwistFit:

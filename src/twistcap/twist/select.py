@@ -1,7 +1,8 @@
 """Which surface points belong to a link (paper, Fig. 3): near the link axis, inside the sphere about its
 middle, within a range along the axis (clear of the neighbouring segment at each joint), away from the marker
-blobs, and neither far behind the marker line (the torso, the wall) nor in front of it (another limb passing
-in front)."""
+blobs, within a limb's width to either side of the marker line, and neither behind the limb's axis (the
+torso, the wall) nor in front of the markers (another limb passing in front). A point nearer to another
+link's segment is left to that link."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from ..calib.camera import project
 from ..geometry import normalize
+from .link import link_frame
 from ..types import CameraModel
 
 
@@ -60,10 +62,12 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
     along = rel @ axis
     radial = rel - along[:, None] * axis
     dist = np.sqrt(np.einsum("nk,nk->n", radial, radial))
-    foot = from_pt + along[:, None] * axis
-    view = foot / np.linalg.norm(foot, axis=1, keepdims=True)
-    behind = np.einsum("nk,nk->n", p - foot, view)  # depth relative to the marker line, along the view
+    # Offsets from the marker line in the link frame: z_L away from the camera ("behind"), y_L to the side.
+    L = link_frame(from_pt, to_pt)
+    behind = radial @ L[:, 2]
+    lateral = radial @ L[:, 1]
     ok = (dist <= config.axis_distance_m) & (behind <= config.max_behind_m) & (behind >= -config.max_in_front_m)
+    ok &= np.abs(lateral) <= config.max_lateral_m
     # The neighbouring segment leaves the joint at an angle, so it stays near the joint's end of the axis.
     ok &= (along >= config.along_range[0] * length) & (along <= config.along_range[1] * length)
     ok &= np.linalg.norm(p - from_pt, axis=1) > config.marker_exclusion_m

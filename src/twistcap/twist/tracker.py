@@ -56,7 +56,8 @@ class LinkTwist:
         self.have_rate = False
         self.twist = 0.0  # radians, cumulative
         self.palm: np.ndarray | None = None
-        self.history: deque = deque(maxlen=self.config.frame_gap + 1)  # (ff, from, to, twist) per frame
+        self.history: deque = deque(maxlen=self.config.frame_gap + 1)  # (ff, ends, twist, others) per frame
+        self._samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
@@ -64,19 +65,30 @@ class LinkTwist:
             return None
         return np.asarray(a.position, float), np.asarray(b.position, float)
 
-    def _flow(self, ff_a: FlowFrame, ff_b: FlowFrame, ends_a, ends_b, turn_rad: float, others_a
-              ) -> tuple[Flow3D, np.ndarray]:
+    def _sampled(self, ff: FlowFrame, ends, others) -> tuple[np.ndarray, np.ndarray]:
+        """The link's region and invisible markers in ``ff`` (memoised: a frame is the start of two matches
+        when ``frame_gap`` > 1)."""
+        key = id(ff)
+        if key not in self._samples:
+            mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
+            self._samples[key] = (mask, sample_markers(ff, mask, self.flow_config))
+            while len(self._samples) > self.config.frame_gap + 1:
+                self._samples.pop(next(iter(self._samples)))
+        return self._samples[key]
+
+    def _flow(self, ff_a: FlowFrame, ff_b: FlowFrame, ends_a, ends_b, turn_rad: float, others_a, stride: int = 1
+              ) -> tuple[Flow3D, np.ndarray, np.ndarray]:
         A0, B0 = ends_a
         A1, B1 = ends_b
-        mask = link_region(ff_a.points, A0, B0, self.camera, self.config, others_a)
-        pixels = sample_markers(ff_a, mask, self.flow_config)
+        mask, pixels = self._sampled(ff_a, ends_a, others_a)
+        pixels = pixels[::stride]
         T = link_motion(A0, B0, A1, B1)
         raw = ff_a.points[pixels[:, 1], pixels[:, 0]].astype(np.float64)
         pred = raw
         if self.config.predict_twist and turn_rad and len(raw):
             pred = rotate_about_limb(raw, A0, B0, turn_rad)
         pred = pred @ T[:3, :3].T + T[:3, 3]
-        return hch_flow(ff_a, ff_b, pixels, self.camera, self.flow_config, predicted=pred), T
+        return hch_flow(ff_a, ff_b, pixels, self.camera, self.flow_config, predicted=pred), T, mask
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
         """Estimate the twist increment from the previous frame given to :meth:`update` to this one."""
@@ -101,13 +113,14 @@ class LinkTwist:
         if self.palm is None:
             self.palm = link_frame(*ends_prev)
         x0 = normalize(ends_prev[1] - ends_prev[0])
-        flow, T = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
+        flow, T, mask = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
         v = flow.valid
+        axis = surface_axis(ff_prev.points, mask, x0)
         if c.method == "vote":
             rate, stderr, n_used, conf = self._vote(flow, T, ends_prev)
             measured = rate
         else:
-            fit = fit_twist(flow.start[v], flow.end[v], x0, c)
+            fit = fit_twist(flow.start[v], flow.end[v], axis, c)
             measured, stderr, n_used = fit.rate_rad, fit.stderr_rad * STDERR_INFLATION, fit.n_flows
             rate = self._smooth(measured, stderr)
             if c.frame_gap > 1 and np.isfinite(rate):
@@ -159,8 +172,10 @@ class LinkTwist:
         ff_k, ends_k, twist_k, others_k = self.history[0]
         if ends_k is None:
             return rate
-        flow, _ = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k)
-        fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], normalize(ends_k[1] - ends_k[0]), self.config)
+        # Every other marker is enough here: the k-frame motion is k times larger than the noise it fights.
+        flow, _, mask = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k, stride=2)
+        axis = surface_axis(ff_k.points, mask, normalize(ends_k[1] - ends_k[0]))
+        fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], axis, self.config)
         if not np.isfinite(fit.rate_rad):
             return rate
         via_gap = twist_k + fit.rate_rad
@@ -182,6 +197,24 @@ class LinkTwist:
         conf = 0.0 if z == 0 else abs(votes.counts["+y"] - votes.counts["-y"]) / max(
             votes.counts["+y"] + votes.counts["-y"], 1)
         return votes.direction * math.radians(self.config.vote_angle_deg), float("nan"), int(v.sum()), conf
+
+
+def surface_axis(points: np.ndarray, mask: np.ndarray, marker_axis: np.ndarray, min_points: int = 200) -> np.ndarray:
+    """The limb's long axis: the principal direction of its selected surface points (sign of the marker line).
+
+    Markers sit a few centimetres off the axis at different offsets, so the line through them is tilted by a
+    few degrees; when the limb swings, a twist measured about that tilted line picks up a share of the swing
+    (measured: 0.26 deg/frame with exact flows on a walking arm, 0.17 about this axis).
+    """
+    p = points[mask]
+    p = p[np.isfinite(p).all(axis=1)].astype(np.float64)
+    if len(p) < min_points:
+        return marker_axis
+    _, _, Vt = np.linalg.svd(p - p.mean(axis=0), full_matrices=False)
+    axis = Vt[0]
+    if abs(axis @ marker_axis) < np.cos(np.radians(20.0)):  # not elongated along the link: keep the markers
+        return marker_axis
+    return axis * np.sign(axis @ marker_axis)
 
 
 def rotate_about_limb(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, angle: float) -> np.ndarray:
