@@ -1,0 +1,169 @@
+"""Twist: the link frame, the paper's vote, the measured angle, and the end-to-end run."""
+
+import csv
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from twistcap.config import TwistConfig, load_session_config
+from twistcap.geometry import axis_angle_matrix, normalize, rigid
+from twistcap.io import open_recording
+from twistcap.io.results import read_twist_csv
+from twistcap.pipeline import run
+from twistcap.synth import SynthTruth
+from twistcap.twist import fit_twist, link_frame, vote
+from twistcap.cli import main
+
+CONFIG = TwistConfig()
+
+
+def limb_surface(n=400, radius=0.035, length=0.26, seed=0):
+    """Visible half of a cylinder (axis along camera x at 1.2 m), and the marker line 6 cm in front of it."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(0.03, length - 0.03, n)
+    phi = rng.uniform(-np.pi / 2 * 0.9, np.pi / 2 * 0.9, n)  # 0 = facing the camera
+    axis_pt = np.array([-0.13, 0.0, 1.2])
+    pts = axis_pt + np.stack([s, radius * np.sin(phi), -radius * np.cos(phi)], -1)
+    markers = (axis_pt + [0.0, 0.0, -0.06], axis_pt + [length, 0.004, -0.055])
+    return pts, markers, axis_pt
+
+
+def test_link_frame_positive_rotation_moves_the_visible_surface_towards_plus_y():
+    pts, (a, b), axis_pt = limb_surface()
+    L = link_frame(a, b)
+    x, y, z = L[:, 0], L[:, 1], L[:, 2]
+    assert np.allclose(L.T @ L, np.eye(3)) and np.linalg.det(L) > 0
+    assert z @ normalize(0.5 * (a + b)) > 0.99  # z_L points away from the camera
+    R = axis_angle_matrix(x, np.radians(2.0))
+    flow = (pts - axis_pt) @ R.T + axis_pt - pts
+    local = flow @ L
+    front = np.abs((pts - axis_pt) @ y) < 0.01  # points facing the camera
+    assert (local[front, 1] > 0).all()  # towards +y_L
+    assert (local[:, 2] > 1e-4).any() and (local[:, 2] < -1e-4).any()  # z flows take both signs
+
+
+def test_vote_rule_as_published():
+    pts, (a, b), axis_pt = limb_surface()
+    L = link_frame(a, b)
+    for sign in (1, -1):
+        R = axis_angle_matrix(L[:, 0], np.radians(3.0 * sign))
+        local = ((pts - axis_pt) @ R.T + axis_pt - pts) @ L
+        assert vote(local, CONFIG).direction == sign
+    shift = np.tile([0.0, 0.002, 0.0015], (len(pts), 1))  # translation: +y but z of one sign only
+    assert vote(shift, CONFIG).direction == 0
+    few = np.zeros((100, 3))
+    few[:50, 1] = 0.002
+    few[:50, 2] = 0.002
+    few[50:54, 2] = -0.002  # the smaller z bin under 10 % of the larger: no rotation
+    assert vote(few, CONFIG).direction == 0
+    few[50:56, 2] = -0.002  # 6 of 50: enough
+    assert vote(few, CONFIG).direction == 1
+
+
+@settings(max_examples=40, deadline=None)
+@given(theta=st.floats(-10, 10), swing=st.floats(0, 8), sx=st.floats(-1, 1), sy=st.floats(-1, 1),
+       tx=st.floats(-0.01, 0.01), ty=st.floats(-0.01, 0.01), tz=st.floats(-0.01, 0.01))
+def test_measured_angle_recovers_twist_whatever_the_swing_and_axis_offset(theta, swing, sx, sy, tx, ty, tz):
+    pts, (a, b), axis_pt = limb_surface(seed=1)
+    x = normalize(b - a)  # the marker line, not the limb's axis
+    twist = rigid(axis_angle_matrix(normalize(np.array([1.0, 0.0, 0.0])), np.radians(theta)), np.zeros(3))
+    twist[:3, 3] = axis_pt - twist[:3, :3] @ axis_pt  # about the limb's own axis, 6 cm behind the markers
+    sw_axis = normalize(np.array([0.0, sx, sy]) + [0.0, 1e-3, 0.0])
+    S = axis_angle_matrix(sw_axis, np.radians(swing))
+    swing_T = rigid(S, np.array([tx, ty, tz]) + a - S @ a)
+    T = swing_T @ twist
+    end = pts @ T[:3, :3].T + T[:3, 3]
+    fit = fit_twist(pts, end, np.array([1.0, 0.0, 0.0]), CONFIG)
+    assert np.degrees(fit.rate_rad) == pytest.approx(theta, abs=1e-6)
+    # about the marker line (tilted 1 degree from the axis) the error stays second order
+    assert np.degrees(fit_twist(pts, end, x, CONFIG).rate_rad) == pytest.approx(theta, abs=0.15 + 0.02 * swing)
+
+
+def test_measured_angle_rejects_wrong_flows(rng):
+    pts, _, axis_pt = limb_surface(seed=2)
+    R = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(4.0))
+    end = (pts - axis_pt) @ R.T + axis_pt + rng.normal(0, 0.0005, pts.shape)
+    wrong = rng.random(len(pts)) < 0.25
+    end[wrong] += rng.normal(0, 0.01, (wrong.sum(), 3))  # a quarter of the matches landed elsewhere
+    fit = fit_twist(pts, end, np.array([1.0, 0.0, 0.0]), CONFIG)
+    assert np.degrees(fit.rate_rad) == pytest.approx(4.0, abs=0.3)
+    assert fit.inlier_fraction < 0.85 and fit.stderr_rad > 0
+    assert np.isnan(fit_twist(pts[:5], end[:5], np.array([1.0, 0.0, 0.0]), CONFIG).rate_rad)  # too few flows
+
+
+@pytest.fixture(scope="module")
+def run_out(marker_recording, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    config = load_session_config(marker_recording / "markers.toml")
+    session = run(open_recording(marker_recording), config, out)
+    return out, session
+
+
+def test_run_measures_twist_of_both_forearms(run_out, marker_recording):
+    out, session = run_out
+    truth = SynthTruth(marker_recording)
+    est = read_twist_csv(out / "twist.csv")
+    for link in ("L_FOREARM", "R_FOREARM"):
+        true = truth.twist_increments_deg[link]
+        rate = est[link]["rate"]
+        ok = np.isfinite(rate)
+        assert np.sqrt(np.mean((rate[ok] - true[ok]) ** 2)) < 0.7
+        fast = ok & (np.abs(true) >= 1)
+        assert (est[link]["direction"][fast] == np.sign(true[fast])).mean() >= 0.95
+    # R_WRIST hidden in frames 15..24: no rate for R_FOREARM there, the cumulative twist holds still
+    r = est["R_FOREARM"]
+    assert np.isnan(r["rate"][15:25]).all() and (r["direction"][15:25] == 0).all()
+    assert np.all(r["twist"][15:25] == r["twist"][14])
+    assert session["quality"]["twist"]["L_FOREARM"]["estimated_fraction"] == 1.0
+    assert session["frames_processed"] == 45 and session["twist_method"] == "fit"
+
+
+def test_run_outputs_and_palm(run_out):
+    out, _ = run_out
+    with open(out / "twist.csv") as fh:
+        header = fh.readline().strip().split(",")
+    assert header == ["frame", "time_s", "link", "direction", "twist_rate_deg_per_frame", "twist_deg", "n_flows",
+                      "confidence"]
+    rows = list(csv.DictReader(open(out / "palm.csv")))
+    left = [r for r in rows if r["link"] == "L_FOREARM"]
+    q = np.array([[float(r[k]) for k in ("qw", "qx", "qy", "qz")] for r in left])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-5)
+    # The palm turns with the twist: its rotation between frames has the twist's angle about the link axis.
+    from scipy.spatial.transform import Rotation
+
+    est = read_twist_csv(out / "twist.csv")["L_FOREARM"]
+    R = Rotation.from_quat(q[:, [1, 2, 3, 0]])
+    turns = np.degrees([(R[i + 1] * R[i].inv()).magnitude() for i in range(len(R) - 1)])
+    assert np.corrcoef(turns[1:], np.abs(est["rate"][2:]))[0, 1] > 0.9
+
+
+def test_vote_method_runs(marker_recording, tmp_path):
+    config = load_session_config(marker_recording / "markers.toml", **{"twist.method": "vote"})
+    run(open_recording(marker_recording), config, tmp_path)
+    truth = SynthTruth(marker_recording)
+    est = read_twist_csv(tmp_path / "twist.csv")["L_FOREARM"]
+    true = truth.twist_increments_deg["L_FOREARM"]
+    fast = np.abs(true) >= 1
+    assert (est["direction"][fast] == np.sign(true[fast])).mean() > 0.8
+    assert set(np.unique(np.abs(est["rate"][1:]))) <= {0.0, 3.0}  # the paper's constant angle per frame
+
+
+def test_cli_run_and_eval(marker_recording, tmp_path, capsys):
+    out = tmp_path / "res"
+    assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
+                 str(out), "--twist-method", "fit"]) == 0
+    assert {p.name for p in out.iterdir()} >= {"markers.csv", "twist.csv", "palm.csv", "session.json"}
+    assert main(["eval", str(out), "--truth", str(marker_recording)]) == 0
+    text = capsys.readouterr().out
+    assert "R_FOREARM" in text and "direction ok" in text and (out / "eval.json").exists()
+
+
+def test_run_without_twist_links_is_an_error(marker_recording, tmp_path, capsys):
+    cfg = tmp_path / "m.toml"
+    text = (marker_recording / "markers.toml").read_text().replace("twist = true", "twist = false")
+    cfg.write_text(text)
+    assert main(["run", str(marker_recording), "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+    assert "no [[link]] with twist = true" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
