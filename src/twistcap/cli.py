@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+
+import numpy as np
 import sys
 import warnings
 from pathlib import Path
@@ -42,14 +44,10 @@ def _add_recording_options(p: argparse.ArgumentParser) -> None:
                    help="TUM: colour/depth association window in milliseconds (default 20)")
 
 
-def _open(args):
+def _open(args, stereo=None):
+    """Open the recording named on the command line (stereo: disparity settings from the config's [stereo])."""
     from .io.recording import open_recording
 
-    stereo = None
-    if getattr(args, "stereo_config", None):
-        from .config import load_stereo_config
-
-        stereo = load_stereo_config(args.stereo_config)
     return open_recording(args.recording, camera=args.camera, strict=args.strict, stereo=stereo,
                           max_dt_s=args.max_dt_ms / 1000.0)
 
@@ -107,7 +105,7 @@ def cmd_track(args) -> int:
     from .pipeline import track
 
     config = _load_session(args)
-    recording = _open(args)
+    recording = _open(args, config.stereo)
     progress = Progress("tracking", len(recording))
     session = track(recording, config, args.out, baseline=args.baseline, progress=progress)
     progress.close()
@@ -154,7 +152,7 @@ def cmd_run(args) -> int:
     config = load_session_config(args.config, **overrides)
     if not config.twist_links:
         raise InputError(f"{args.config}: no [[link]] with twist = true; nothing to measure (use 'twistcap track')")
-    recording = _open(args)
+    recording = _open(args, config.stereo)
     progress = Progress("running", len(recording))
     session = run(recording, config, args.out, progress=progress)
     progress.close()
@@ -172,6 +170,28 @@ def cmd_eval(args) -> int:
     result = evaluate(args.out, args.truth)
     print(format_evaluation(result))
     write_session(args.out / "eval.json", result)
+    return 0
+
+
+def cmd_calibrate_stereo(args) -> int:
+    import glob
+
+    from .calib.stereo import calibrate_stereo, epipolar_errors, find_corners, parse_board, write_stereo_yaml
+    from .io.images import read_gray
+
+    left, right = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
+    board = parse_board(args.board)
+    messages = []
+    calib = calibrate_stereo(left, right, board, args.square, max_view_error_px=args.max_view_error,
+                             log=lambda m: messages.append(m) or print(m, file=sys.stderr))
+    used = [(l, r) for l, r in zip(left, right) if Path(l).name in calib.views]
+    pl = [find_corners(read_gray(l), board) for l, _ in used]
+    pr = [find_corners(read_gray(r), board) for _, r in used]
+    epi = epipolar_errors(calib, pl, pr)
+    write_stereo_yaml(args.out, calib)
+    print(f"calibrated from {len(calib.views)} pairs ({len(calib.rejected)} rejected: "
+          f"{', '.join(calib.rejected) or 'none'}): RMS reprojection error {calib.rms:.3f} px, median epipolar error "
+          f"of the rectified corners {float(np.median(epi)):.3f} px, baseline {calib.baseline_m:.4f} m; wrote {args.out}")
     return 0
 
 
@@ -246,6 +266,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
     p.add_argument("--truth", type=Path, required=True, help="the synthetic recording (with its truth/ folder)")
     p.set_defaults(func=cmd_eval)
+
+    p = _command(sub, "calibrate-stereo", "Calibrate a stereo rig from chessboard pairs; write stereo.yaml (OpenCV).",
+                 "twistcap calibrate-stereo --left 'L/*.jpg' --right 'R/*.jpg' --board 9x6 --square 0.025 "
+                 "--out stereo.yaml")
+    p.add_argument("--left", required=True, help="glob of the left images (quote it)")
+    p.add_argument("--right", required=True, help="glob of the right images, same order")
+    p.add_argument("--board", default="9x6", help="inner corners, COLSxROWS (default 9x6)")
+    p.add_argument("--square", type=float, required=True, help="square size in metres")
+    p.add_argument("--max-view-error", type=float, default=1.0, help="reject views above this RMS error (px)")
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_calibrate_stereo)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

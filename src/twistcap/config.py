@@ -253,6 +253,39 @@ class FlowConfig:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
 
 
+# --- stereo ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Disparity from a rectified pair: OpenCV's semi-global block matching (``[stereo]`` in markers.toml)."""
+
+    min_disparity: int = 16  # pixels; with num_disparities 64 at f 525 px and B 0.12 m: 0.8 - 3.9 m
+    num_disparities: int = 64  # multiple of 16
+    block_size: int = 5  # odd
+    mode: Literal["sgbm", "sgbm_3way", "hh", "hh4"] = "sgbm_3way"
+    p1_factor: int = 8  # P1 = factor * channels * block_size^2 (smoothness, small disparity changes)
+    p2_factor: int = 32  # P2 = factor * channels * block_size^2 (large changes)
+    disp12_max_diff: int = 1  # left-right consistency check: largest allowed difference (pixels; < 0 off)
+    uniqueness_ratio: int = 10  # percent
+    speckle_window_size: int = 100  # speckle filter: largest blob (pixels) of disparity to remove (0 off)
+    speckle_range: int = 2  # ... whose disparities vary by at most this (pixels)
+    pre_filter_cap: int = 63
+    alpha: float = 0.0  # rectification: 0 = only valid pixels, 1 = keep all source pixels
+
+    def __post_init__(self) -> None:
+        if self.num_disparities <= 0 or self.num_disparities % 16:
+            raise InputError(f"stereo.num_disparities: must be a positive multiple of 16, got {self.num_disparities}")
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise InputError(f"stereo.block_size: must be odd and positive, got {self.block_size}")
+
+
+def load_stereo_config(path: str | Path) -> StereoConfig:
+    """The ``[stereo]`` table of a TOML file (a markers.toml or a file of its own)."""
+    data = load_toml(path)
+    return from_dict(StereoConfig, data.get("stereo", {}), f"{path}: stereo")
+
+
 # --- twist ------------------------------------------------------------------------------------------------
 
 
@@ -299,6 +332,7 @@ class SessionConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
     twist: TwistConfig = field(default_factory=TwistConfig)
+    stereo: StereoConfig = field(default_factory=StereoConfig)
 
     def __post_init__(self) -> None:
         if not self.marker:
@@ -372,6 +406,6 @@ def load_synth_config(path: str | Path | None = None, **overrides) -> SynthConfi
     return from_dict(SynthConfig, data, f"{path or 'synth config'}:")
 
 
-__all__ = ["FlowConfig", "HCHConfig", "HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
+__all__ = ["FlowConfig", "HCHConfig", "HideSpan", "StereoConfig", "load_stereo_config", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
            "SynthConfig", "TrackerConfig", "TwistConfig", "load_session_config", "load_synth_config", "load_toml", "to_dict",
            "to_toml"]

@@ -47,7 +47,8 @@ def track(recording: Recording, config: SessionConfig, out: str | Path, *, basel
 
     out = Path(out)
     timer = StageTimer()
-    detector = (FullFrameDetector if baseline else MarkerTracker)(config, recording.camera)
+    detector = FullFrameDetector(config, recording.camera) if baseline else \
+        MarkerTracker(config, recording.camera, stereo_q=recording.stereo_q)
     counts = {m.name: 0 for m in config.marker}
     n = 0
     with atomic_file(out / "markers.csv", newline="") as handle:
@@ -155,7 +156,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
     out = Path(out)
     timer = StageTimer()
     camera = recording.camera
-    tracker = MarkerTracker(config, camera)
+    tracker = MarkerTracker(config, camera, stereo_q=recording.stereo_q)
     links = [LinkTwist(link, config, camera) for link in config.twist_links]
     counts = {m.name: 0 for m in config.marker}
     link_stats = {link.name: {"estimated": 0, "flows": 0, "confidence": 0.0} for link in config.twist_links}
@@ -177,7 +178,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
                 observations = tracker.update(frame)
             obs = {o.name: o for o in observations}
             with timer.stage("flow_prepare"):
-                ff = prepare_frame(frame, camera, config.flow.hch, flow_roi(config, obs, camera))
+                ff = prepare_frame(frame, camera, config.flow.hch, flow_roi(config, obs, camera), recording.stereo_q)
             with timer.stage("flow_and_twist"):
                 estimates = [lt.update(ff, obs) for lt in links]
             with timer.stage("write"):

@@ -72,16 +72,22 @@ class Frame:
         RGB image.
     points : (H, W, 3) float32
         Metres in the camera frame; NaN where depth is invalid.
+    right : (H, W, 3) uint8, optional
+        Stereo recordings: the rectified right image (``color`` is the rectified left one), so that markers
+        can be triangulated from their blobs in both views.
     """
 
     index: int
     time_s: float
     color: np.ndarray
     points: np.ndarray
+    right: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         check_shape("color", self.color, (None, None, 3), dtype=np.uint8)
         check_shape("points", self.points, (self.color.shape[0], self.color.shape[1], 3), dtype=np.float32)
+        if self.right is not None:
+            check_shape("right", self.right, self.color.shape, dtype=np.uint8)
 
     @property
     def depth(self) -> np.ndarray:

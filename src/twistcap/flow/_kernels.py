@@ -532,3 +532,63 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         out[i, 0] = cx
         out[i, 1] = cy
         ok[i] = True
+
+
+@njit(cache=True, fastmath=_FAST)
+def stereo_lk(left, right, us, vs, d0, half, iterations, out, ok):
+    """Sub-pixel disparity at (us, vs) (may be fractional) of a rectified pair by 1-D Lucas-Kanade along the
+    row, from ``d0``: minimises the zero-mean difference of the left window and the right window shifted by
+    the disparity. Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
+    n = (2 * half + 1) ** 2
+    tl = np.empty(n)
+    for i in range(len(us)):
+        ok[i] = False
+        out[i] = np.nan
+        d = d0[i]
+        if not d == d:
+            continue
+        u, v = us[i], vs[i]
+        k = 0
+        tm = 0.0
+        for dy in range(-half, half + 1):
+            for dx in range(-half, half + 1):
+                tl[k] = _bilinear_at(left, u + dx, v + dy)
+                tm += tl[k]
+                k += 1
+        tm /= n
+        for k in range(n):
+            tl[k] -= tm
+        good = True
+        for _ in range(iterations):
+            sr = np.empty(n)
+            gr = np.empty(n)
+            sm = 0.0
+            gm = 0.0
+            k = 0
+            for dy in range(-half, half + 1):
+                for dx in range(-half, half + 1):
+                    x = u + dx - d
+                    sr[k] = _bilinear_at(right, x, v + dy)
+                    gr[k] = 0.5 * (_bilinear_at(right, x + 1.0, v + dy) - _bilinear_at(right, x - 1.0, v + dy))
+                    sm += sr[k]
+                    gm += gr[k]
+                    k += 1
+            sm /= n
+            gm /= n
+            num = 0.0
+            den = 0.0
+            for k in range(n):
+                e = (sr[k] - sm) - tl[k]
+                g = gr[k] - gm
+                num += g * e
+                den += g * g
+            if den < 1e-6:
+                good = False
+                break
+            step = num / den  # residual grows with -grad * delta(d): d += step
+            d += step
+            if abs(step) < 0.005:
+                break
+        if good and abs(d - d0[i]) < 2.0:
+            out[i] = d
+            ok[i] = True

@@ -82,14 +82,17 @@ class FlowFrame:
     lightness_f32: np.ndarray | None = None  # the same as float32, and its gradients (inside the ROI only)
     gradient_x: np.ndarray | None = None
     gradient_y: np.ndarray | None = None
+    right_lightness: np.ndarray | None = None  # stereo: rectified right lightness (float32) ...
+    stereo_q: np.ndarray | None = None  # ... and the pair's disparity-to-depth matrix
 
 
 def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
-                  roi: tuple[int, int, int, int] | None = None) -> FlowFrame:
+                  roi: tuple[int, int, int, int] | None = None, stereo_q: np.ndarray | None = None) -> FlowFrame:
     """Colour feature planes for the HCH (``lab``: L, a*, b*; ``hsv``: V, H, S; uint8 as OpenCV gives them).
 
     ``roi`` (u0, u1, v0, v1) limits the colour conversion to the part of the image the flow will look at;
-    outside it the planes are zero.
+    outside it the planes are zero. With ``stereo_q`` and a frame carrying its rectified right image, start
+    and end points of flows get their depth from a sub-pixel stereo refinement (see ``flow.lk``).
     """
     u0, u1, v0, v1 = roi if roi is not None else (0, frame.color.shape[1], 0, frame.color.shape[0])
     color = np.ascontiguousarray(frame.color[v0:v1, u0:u1])
@@ -108,8 +111,16 @@ def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
     gy = np.zeros_like(light_f)
     if color.size:
         gx[v0:v1, u0:u1], gy[v0:v1, u0:u1] = gradients(light_f[v0:v1, u0:u1])
+    right = None
+    if stereo_q is not None and frame.right is not None:
+        right = np.zeros_like(light_f)
+        if color.size:
+            ru0 = 0  # the right view of the ROI lies up to the largest disparity to the left
+            right[v0:v1, ru0:u1] = cv2.cvtColor(np.ascontiguousarray(frame.right[v0:v1, ru0:u1]),
+                                                cv2.COLOR_RGB2Lab)[..., 0]
     return FlowFrame(points, planes, ray_map(camera), float(camera.fx), frame.index,
-                     DescriptorCache(points.shape[:2], config), light, light_f, gx, gy)
+                     DescriptorCache(points.shape[:2], config), light, light_f, gx, gy, right,
+                     None if right is None else np.asarray(stereo_q, dtype=np.float64))
 
 
 def descriptor_length(config: HCHConfig) -> int:

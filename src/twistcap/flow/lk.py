@@ -77,3 +77,40 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
         out[i] = cx, cy
         ok[i] = True
     return out, ok
+
+
+def stereo_lk_reference(left: np.ndarray, right: np.ndarray, us: np.ndarray, vs: np.ndarray, d0: np.ndarray,
+                        half: int, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel disparity by 1-D Lucas-Kanade along rectified rows (NumPy reference of the kernel).
+
+    SGBM's disparity is good to a fifth of a pixel on these scenes and its sub-pixel interpolation locks to
+    the pixel grid, a pattern that does not move with the surface; refining at the points that are
+    matched between frames removes that from the flows."""
+    out = np.full(len(us), np.nan)
+    ok = np.zeros(len(us), dtype=bool)
+    dy, dx = np.mgrid[-half:half + 1, -half:half + 1]
+    dx, dy = dx.ravel().astype(np.float64), dy.ravel().astype(np.float64)
+    L, R = left.astype(np.float64), right.astype(np.float64)
+    for i, (u, v, d) in enumerate(zip(us, vs, d0)):
+        if not np.isfinite(d):
+            continue
+        t = _bilinear(L, u + dx, v + dy)
+        t = t - t.mean()
+        d_start = d
+        good = True
+        for _ in range(iterations):
+            s = _bilinear(R, u + dx - d, v + dy)
+            g = 0.5 * (_bilinear(R, u + dx - d + 1.0, v + dy) - _bilinear(R, u + dx - d - 1.0, v + dy))
+            e = (s - s.mean()) - t
+            g = g - g.mean()
+            den = float(g @ g)
+            if den < 1e-6:
+                good = False
+                break
+            step = float(g @ e) / den
+            d += step
+            if abs(step) < 0.005:
+                break
+        if good and abs(d - d_start) < 2.0:
+            out[i], ok[i] = d, True
+    return out, ok

@@ -48,20 +48,22 @@ class Recording(abc.ABC):
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.path} frames={len(self)} {self.camera.width}x{self.camera.height}>"
 
+    #: Stereo recordings: the 4x4 disparity-to-depth matrix of the rectified pair (None otherwise).
+    stereo_q: np.ndarray | None = None
+
     @abc.abstractmethod
-    def _load(self, position: int) -> tuple[np.ndarray, np.ndarray]:
-        """(color (H, W, 3) uint8 RGB, points (H, W, 3) float32) of the frame at ``position``."""
+    def _load(self, position: int) -> tuple:
+        """(color (H, W, 3) uint8 RGB, points (H, W, 3) float32[, right (H, W, 3) uint8]) at ``position``."""
 
     def read(self, position: int) -> Frame:
         """The frame at ``position`` (0 .. len-1), decoded now."""
         if not 0 <= position < len(self):
             raise InputError(f"{self.path}: frame position {position} out of range 0..{len(self) - 1}")
-        color, points = self._load(position)
-        color.setflags(write=False)
-        points.setflags(write=False)
-        return Frame(index=int(self.frame_numbers[position]),
-                     time_s=float(self.timestamps[position] - self.timestamps[0]),
-                     color=color, points=points)
+        loaded = self._load(position)
+        for array in loaded:
+            array.setflags(write=False)
+        return Frame(int(self.frame_numbers[position]), float(self.timestamps[position] - self.timestamps[0]),
+                     *loaded)
 
     def frames(self, start: int = 0, stop: int | None = None, step: int = 1) -> Iterator[Frame]:
         """Frames ``start`` .. ``stop - 1`` in order, one decoded at a time."""

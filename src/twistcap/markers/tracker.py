@@ -105,10 +105,13 @@ class MarkerTracker:
     >>> # for frame in recording: observations = tracker.update(frame)
     """
 
-    def __init__(self, config: SessionConfig, camera: CameraModel) -> None:
+    def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None) -> None:
+        """``stereo_q``: the disparity-to-depth matrix of a rectified stereo pair; markers are then
+        triangulated from their blob centroids in both images (frames must carry ``right``)."""
         self.config = config
         self.tc = config.tracker
         self.camera = camera
+        self.stereo_q = None if stereo_q is None else np.asarray(stereo_q, dtype=np.float64)
         self.states: list[_State] = []
         for spec in config.marker:
             c, h = range_center(spec.hsv_low, spec.hsv_high)
@@ -277,7 +280,11 @@ class MarkerTracker:
             b = found.get(id(s))
             position = None
             if b is not None:
-                position = blob_position(points, b.rows, b.cols, radius, self.tc.depth_outlier_m, 3)
+                position = None
+                if self.stereo_q is not None and frame.right is not None:
+                    position = self._triangulate(frame, s, b)
+                if position is None:
+                    position = blob_position(points, b.rows, b.cols, radius, self.tc.depth_outlier_m, 3)
                 if s.pos is not None and s.lost == 0 and position[2] == position[2]:
                     if abs(position[2] - (s.pos[2] + s.vel3[2])) > self.tc.depth_gate_m:
                         position = None  # same colour, wrong depth: not this marker
@@ -294,6 +301,31 @@ class MarkerTracker:
                               f"until seen", TwistcapWarning, stacklevel=2)
         self.frames_seen += 1
         return out
+
+    def _triangulate(self, frame: Frame, s: _State, b: _Blob) -> np.ndarray | None:
+        """Marker centre from its blob's centroid in both rectified images: the image of a sphere is centred
+        (to within (R/Z)^2) on the projection of its centre, so no surface bias to correct. None when the
+        right-image blob is missing or looks different (partly hidden in one view)."""
+        sc = self.config.stereo
+        r = max(s.radius_px, float(np.sqrt(b.area / np.pi)))
+        H, W = frame.right.shape[:2]
+        v0, v1 = max(0, int(b.v - 2 * r - 2)), min(H, int(b.v + 2 * r + 3))
+        d_lo, d_hi = sc.min_disparity, sc.min_disparity + sc.num_disparities
+        u0, u1 = max(0, int(b.u - d_hi - 2 * r)), min(W, int(b.u - d_lo + 2 * r + 1))
+        if u1 - u0 < 2 or v1 - v0 < 2:
+            return None
+        blobs = self._blobs(Frame(frame.index, frame.time_s, frame.right, frame.points), (u0, u1, v0, v1), [s])
+        best, best_cost = None, np.inf
+        for c in blobs:
+            if not 0.6 * b.area <= c.area <= 1.6 * b.area or abs(c.v - b.v) > 0.25 * r + 1.0:
+                continue
+            cost = abs(c.v - b.v) + abs(c.area - b.area) / b.area
+            if cost < best_cost:
+                best, best_cost = c, cost
+        if best is None:
+            return None
+        X = self.stereo_q @ np.array([b.u, b.v, b.u - best.u, 1.0])
+        return X[:3] / X[3] if X[3] != 0 and X[2] / X[3] > 0 else None
 
     def _mark_found(self, s: _State, b: _Blob, position: np.ndarray) -> None:
         tc = self.tc

@@ -90,11 +90,13 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
     T = motion.n_frames
     started = time.perf_counter()
     render_s = 0.0
-    writer_cls = RecordingWriter
     if config.stereo:
-        from .stereo import StereoRecordingWriter as writer_cls  # noqa: N813
-    with writer_cls(out, camera, motion.fps, overwrite=overwrite, config=config) if config.stereo else \
-            writer_cls(out, camera, motion.fps, overwrite=overwrite) as writer:
+        from .stereo import StereoRecordingWriter
+
+        writer_ctx = StereoRecordingWriter(out, camera, motion.fps, overwrite=overwrite, config=config)
+    else:
+        writer_ctx = RecordingWriter(out, camera, motion.fps, overwrite=overwrite)
+    with writer_ctx as writer:
         truth = TruthWriter(writer.root / "truth", scene, images=config.write_truth_images)
         for t in range(T):
             t0 = time.perf_counter()

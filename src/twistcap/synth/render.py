@@ -152,7 +152,7 @@ def _shade(prim: Primitive, xn: np.ndarray, yn: np.ndarray, depth: np.ndarray) -
     n = len(xn)
     if prim.kind == "wall":
         normal_cam = np.tile([0.0, 0.0, -1.0], (n, 1))
-        p = np.stack([xn * depth, yn * depth], axis=-1)
+        p = np.stack([xn * depth - prim.t[0], yn * depth - prim.t[1]], axis=-1)  # wall coordinates
     else:
         cam = np.stack([xn * depth, yn * depth, depth], axis=-1).astype(np.float64)
         p = (cam - prim.t) @ prim.R

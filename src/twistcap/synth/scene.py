@@ -166,7 +166,11 @@ class SceneModel:
         from .render import render
 
         prims, _ = self.primitives(0, cam_from_world)
-        return render([p for p in prims if p.static] + [], self.camera, ray_map(self.camera))
+        # Same list order as the per-frame primitives, so labels agree; moving ones are zero-sized here.
+        for k, p in enumerate(prims):
+            if not p.static:
+                p.dims = tuple(0.0 for _ in p.dims)
+        return render(prims, self.camera, ray_map(self.camera))
 
     def hidden(self, name: str, frame: int) -> bool:
         return any(s.marker == name and s.start <= frame < s.stop for s in self.config.hide)
@@ -182,6 +186,8 @@ class SceneModel:
             if prim.kind != "wall":
                 prim.R = E[:3, :3] @ prim.R
                 prim.t = E[:3, :3] @ prim.t + E[:3, 3]
+            else:  # the wall stays fronto-parallel; its texture shifts with the camera (parallax)
+                prim.t = E[:3, 3].copy()
             if not visible:
                 prim.dims = tuple(0.0 for _ in prim.dims)
             prims.append(prim)

@@ -1,0 +1,68 @@
+"""Stereo recordings: ``left/NNNNNN.png``, ``right/NNNNNN.png``, ``stereo.yaml`` and optional ``camera.json``
+(``{"fps": ...}``). Frames are rectified, matched by semi-global block matching and lifted to 3D in the
+rectified left camera; their colour is the rectified left image."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..calib.disparity import Rectifier, disparity, disparity_to_points, make_matcher
+from ..calib.stereo import read_stereo_yaml
+from ..errors import InputError
+from .images import read_color
+from .numbered import check_gaps, list_numbered, match_numbered
+from .recording import Recording, read_json
+
+
+class StereoRecording(Recording):
+    kind = "stereo"
+
+    def __init__(self, path: str | os.PathLike, *, config=None, strict: bool = False) -> None:
+        from ..config import StereoConfig
+
+        path = Path(path)
+        self.config = config or StereoConfig()
+        calib = read_stereo_yaml(path / "stereo.yaml")
+        self.rectifier = Rectifier.from_calibration(calib, alpha=self.config.alpha)
+        fps = 30.0
+        if (path / "camera.json").exists():
+            data = read_json(path / "camera.json", "camera.json")
+            unknown = sorted(set(data) - {"fps"})
+            if unknown:
+                raise InputError(f"{path / 'camera.json'}: a stereo recording's camera.json holds only 'fps', "
+                                 f"got {', '.join(unknown)}")
+            fps = data.get("fps", fps)
+            if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not fps > 0:
+                raise InputError(f"{path / 'camera.json'}: field 'fps' must be a positive number")
+        lefts = list_numbered(path / "left", ("png", "jpg", "jpeg"))
+        rights = list_numbered(path / "right", ("png", "jpg", "jpeg"))
+        numbers = match_numbered(lefts, rights, "left", "right")
+        check_gaps(numbers, path / "left", strict=strict)
+        self._lefts = [lefts[n] for n in numbers]
+        self._rights = [rights[n] for n in numbers]
+        self.matcher = make_matcher(self.config)
+        n = np.asarray(numbers)
+        super().__init__(path, self.rectifier.camera, float(fps), n, n / float(fps))
+        self.stereo_q = self.rectifier.calib.Q
+
+    def describe(self) -> dict:
+        info = super().describe()
+        info["baseline_m"] = round(self.rectifier.calib.baseline_m, 4)
+        return info
+
+    def _load(self, position: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        fl, fr = self._lefts[position], self._rights[position]
+        left, right = read_color(fl), read_color(fr)
+        w, h = self.rectifier.calib.image_size
+        for f, img in ((fl, left), (fr, right)):
+            if img.shape[:2] != (h, w):
+                raise InputError(f"{f}: image is {img.shape[1]}x{img.shape[0]}, stereo.yaml says {w}x{h}")
+        left_r, right_r = self.rectifier.rectify(left, right)
+        gl = cv2.cvtColor(left_r, cv2.COLOR_RGB2GRAY)
+        gr = cv2.cvtColor(right_r, cv2.COLOR_RGB2GRAY)
+        points = disparity_to_points(disparity(self.matcher, gl, gr), self.rectifier.calib.Q)
+        return np.ascontiguousarray(left_r), points, np.ascontiguousarray(right_r)
