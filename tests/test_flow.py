@@ -204,3 +204,35 @@ def test_plane_point_lies_on_the_ray_and_the_plane():
     p = plane_point(plane, rays)
     assert np.allclose(p[:, :2] / p[:, 2:], rays)
     assert np.allclose(np.sum((p - plane[:, :3]) * plane[:, 3:], axis=1), 0)
+
+
+def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
+    from twistcap.flow.lk import gradients, masked_lk_reference, stereo_lk_reference
+
+    rec, truth = open_recording(marker_recording), SynthTruth(marker_recording)
+    fa, fb = rec.read(3), rec.read(4)
+    config = FlowConfig()
+    ffa, ffb = prepare_frame(fa, rec.camera, config.hch), prepare_frame(fb, rec.camera, config.hch)
+    mask = truth.labels(3) == truth.primitive_names.index("R_forearm") + 1
+    px = sample_markers(ffa, mask, config)[:60]
+    start, end = truth.flow(3, 4, px, rec.camera)
+    from twistcap.calib import project
+
+    init = project(end, rec.camera) + 0.6
+    T, I = ffa.lightness_f32, ffb.lightness_f32
+    ref, ok_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0)
+    gx, gy = gradients(T)
+    out, ok = np.empty((len(px), 2)), np.zeros(len(px), bool)
+    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok)
+    assert ok.sum() > 40
+    np.testing.assert_array_equal(ok, ok_ref)
+    np.testing.assert_allclose(out[ok], ref[ok], atol=1e-6)
+    # converges onto the true end point
+    assert np.median(np.linalg.norm(out[ok] - project(end, rec.camera)[ok], axis=1)) < 0.3
+    d0 = np.full(len(px), 40.0)
+    us, vs = px[:, 0] + 0.3, px[:, 1].astype(float)
+    sref, sok_ref = stereo_lk_reference(T, I, us, vs, d0 - 39.0, 4)
+    sout, sok = np.empty(len(px)), np.zeros(len(px), bool)
+    K.stereo_lk(T, I, us, vs, d0 - 39.0, 4, 10, sout, sok)
+    np.testing.assert_array_equal(sok, sok_ref)
+    np.testing.assert_allclose(sout[sok], sref[sok], atol=1e-6)

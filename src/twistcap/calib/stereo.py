@@ -185,7 +185,10 @@ def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: stereo calibration not found")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error:
+        raise InputError(f"{path}: not an OpenCV FileStorage file") from None
     if not fs.isOpened():
         raise InputError(f"{path}: not an OpenCV FileStorage file")
     try:
@@ -211,8 +214,13 @@ def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:
             raise InputError(f"{path}: T must have 3 elements, got {values['T'].size}")
         size = (int(w.real()), int(h.real()))
         rect = {name: mat(name) for name in ("R1", "R2", "P1", "P2", "Q")}
+        rms_node = fs.getNode("rms")
         calib = StereoCalibration(values["K1"], values["D1"].ravel(), values["K2"], values["D2"].ravel(), values["R"],
-                                  values["T"].reshape(3, 1), size, mat("E"), mat("F"), **rect)
+                                  values["T"].reshape(3, 1), size, mat("E"), mat("F"), **rect,
+                                  rms=None if rms_node.empty() else float(rms_node.real()),
+                                  per_view_errors=mat("per_view_errors"))
+    except cv2.error as exc:
+        raise InputError(f"{path}: malformed stereo calibration ({exc.err})") from None
     finally:
         fs.release()
     return calib if all(v is not None for v in rect.values()) else calib.rectified()

@@ -1,0 +1,135 @@
+"""Stereo: calibration on real chessboard pairs, disparity accuracy on a real pair with ground truth against
+OpenCV's block matcher, speed of disparity + points at 640x480, and the synthetic stereo path end to end.
+
+    python benchmarks/bench_stereo.py
+"""
+
+from __future__ import annotations
+
+import glob
+import statistics
+import sys
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from _common import OUT, SHARED, recording, save, table
+from twistcap.calib.disparity import disparity, disparity_to_points, make_matcher
+from twistcap.calib.stereo import calibrate_stereo, epipolar_errors, find_corners
+from twistcap.config import StereoConfig, load_session_config
+from twistcap.evaluation import score_markers, score_twist
+from twistcap.io import open_recording
+from twistcap.io.images import read_gray
+from twistcap.pipeline import run, track
+from twistcap.synth import SynthTruth
+
+
+def calibration() -> dict:
+    root = SHARED / "stereo" / "opencv_chessboards"
+    left, right = sorted(glob.glob(str(root / "left*.jpg"))), sorted(glob.glob(str(root / "right*.jpg")))
+    res = {}
+    for label, limit in (("all pairs", 1e9), ("with view rejection (default)", 1.0)):
+        calib = calibrate_stereo(left, right, (9, 6), 0.025, max_view_error_px=limit, log=lambda m: None)
+        used = [(a, b) for a, b in zip(left, right) if a.split("/")[-1] in calib.views]
+        epi = epipolar_errors(calib, [find_corners(read_gray(a), (9, 6)) for a, _ in used],
+                              [find_corners(read_gray(b), (9, 6)) for _, b in used])
+        res[label] = {"views": len(calib.views), "rejected": list(calib.rejected), "rms_px": calib.rms,
+                      "epipolar_median_px": float(np.median(epi)), "epipolar_p90_px": float(np.percentile(epi, 90)),
+                      "fx_left": float(calib.K1[0, 0]), "baseline_units": calib.baseline_m / 0.025}
+    return res
+
+
+def aloe() -> dict:
+    root = SHARED / "stereo" / "aloe"
+    L, R = read_gray(root / "aloeL.jpg"), read_gray(root / "aloeR.jpg")
+    gt = cv2.imread(str(root / "aloeGT.png"), cv2.IMREAD_UNCHANGED).astype(np.float32)
+    known = gt > 0
+    cfg = replace(StereoConfig(), min_disparity=0, num_disparities=224)
+    ours = disparity(make_matcher(cfg), L, R)
+    bm = cv2.StereoBM_create(numDisparities=224, blockSize=15)
+    d_bm = bm.compute(L, R).astype(np.float32) / 16.0
+    d_bm[d_bm < 0] = np.nan
+    out = {}
+    for name, d in (("twistcap SGBM (LR check, speckle filter)", ours), ("OpenCV StereoBM (block 15)", d_bm)):
+        valid = known & np.isfinite(d)
+        err = np.abs(d - gt)
+        out[name] = {"coverage": float(valid.sum() / known.sum()),
+                     "bad2_of_valid": float((err[valid] > 2).mean()),
+                     "bad2_invalid_counted": float(((err > 2) | ~np.isfinite(d))[known].mean()),
+                     "mae_px": float(err[valid].mean())}
+    return out
+
+
+def speed(repeats: int = 7) -> dict:
+    path = recording("stereo-speed", frames=12, stereo=True)
+    rec = open_recording(path)
+    rec.read(0)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for i in range(len(rec)):
+            rec.read(i)
+        times.append((time.perf_counter() - t0) / len(rec))
+    cfg = rec.config
+    return {"ms_per_frame": statistics.median(times) * 1000, "frames_per_second": 1 / statistics.median(times),
+            "includes": "PNG decoding of both images, rectification, SGBM, reprojectImageTo3D",
+            "parameters": {"mode": cfg.mode, "num_disparities": cfg.num_disparities, "min_disparity": cfg.min_disparity,
+                           "block_size": cfg.block_size, "disp12_max_diff": cfg.disp12_max_diff,
+                           "speckle_window_size": cfg.speckle_window_size}}
+
+
+def synthetic() -> dict:
+    motion = {"frames": 120, "parametric.twist_hz": 0.6, "parametric.distance_m": 1.45}
+    rgbd = recording("stereo-vs-rgbd-rgbd", **motion)
+    stereo = recording("stereo-vs-rgbd-stereo", stereo=True, baseline_m=0.12, **motion)
+    res = {}
+    for name, path in (("RGB-D", rgbd), ("stereo B=0.12 m", stereo)):
+        config = load_session_config(path / "markers.toml")
+        truth = SynthTruth(path)
+        out_t = OUT / "runs" / f"{path.name}-track"
+        track(open_recording(path, stereo=config.stereo), config, out_t)
+        out_r = OUT / "runs" / f"{path.name}-run"
+        run(open_recording(path, stereo=config.stereo), config, out_r)
+        res[name] = {"markers": score_markers(out_t, truth), "twist": score_twist(out_r, truth)}
+    return res
+
+
+def main() -> int:
+    results = {}
+    if (SHARED / "stereo").exists():
+        results["calibration"] = calibration()
+        results["aloe"] = aloe()
+    results["speed"] = speed()
+    results["synthetic"] = synthetic()
+    save("stereo", results)
+    if "calibration" in results:
+        print(table([(k, v["views"], ", ".join(v["rejected"]) or "-", f"{v['rms_px']:.3f}",
+                      f"{v['epipolar_median_px']:.3f}", f"{v['epipolar_p90_px']:.3f}")
+                     for k, v in results["calibration"].items()],
+                    ("opencv chessboards (9x6)", "pairs used", "rejected", "RMS px", "epipolar median px",
+                     "epipolar p90 px")))
+        print()
+        print(table([(k, f"{100 * v['coverage']:.1f} %", f"{100 * v['bad2_of_valid']:.1f} %",
+                      f"{100 * v['bad2_invalid_counted']:.1f} %", f"{v['mae_px']:.2f}")
+                     for k, v in results["aloe"].items()],
+                    ("Middlebury aloe (full size)", "coverage", "bad >2 px (valid)", "bad >2 px (invalid = bad)",
+                     "MAE px (valid)")))
+    sp = results["speed"]
+    print(f"\ndisparity + points at 640x480: {sp['ms_per_frame']:.1f} ms/frame = {sp['frames_per_second']:.1f} "
+          f"frames/s ({sp['includes']}; {sp['parameters']})")
+    rows = []
+    for name, r in results["synthetic"].items():
+        rmse = max(m["rmse_mm"] for m in r["markers"].values())
+        for link, t in r["twist"].items():
+            rows.append((name, f"{rmse:.2f}", link, f"{100 * t['direction_accuracy']:.1f} %", f"{t['rate_rmse_deg']:.2f}",
+                         f"{t['window_error_median_deg']:.1f}"))
+    print()
+    print(table(rows, ("synthetic, 1.2 m, 0.6 Hz twist", "worst marker RMSE mm", "link", "direction ok",
+                       "rate RMSE deg/frame", "1-s window error deg")))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
