@@ -195,6 +195,47 @@ def cmd_calibrate_stereo(args) -> int:
     return 0
 
 
+def cmd_demo(args) -> int:
+    """Render a built-in example, run the whole pipeline on it and score it against its ground truth."""
+    from ._progress import Progress
+    from .config import load_session_config, load_synth_config
+    from .evaluation import evaluate, format_evaluation
+    from .io.recording import open_recording
+    from .io.results import write_session
+    from .pipeline import run
+    from .synth import synthesize
+
+    out = args.out
+    recording_dir, results_dir = out / "recording", out / "results"
+    if recording_dir.exists() and not args.overwrite:
+        print(f"using the recording already in {recording_dir} (--overwrite renders it again)")
+    else:
+        config = load_synth_config(None, frames=args.frames, hide=[{"marker": "R_WRIST", "start": 40, "stop": 50}])
+        progress = Progress("rendering the example", config.frames)
+        synthesize(recording_dir, config, overwrite=True, progress=progress)
+        progress.close()
+    session_config = load_session_config(recording_dir / "markers.toml")
+    recording = open_recording(recording_dir)
+    progress = Progress("running twistcap", len(recording))
+    session = run(recording, session_config, results_dir, progress=progress)
+    progress.close()
+    result = evaluate(results_dir, recording_dir)
+    write_session(results_dir / "eval.json", result)
+    report = None
+    try:
+        from .report import write_report
+
+        report = write_report(results_dir, truth=recording_dir)
+    except ImportError:
+        pass
+    print(f"twistcap demo: {session['frames_processed']} frames of a synthetic subject (both forearms twisting, "
+          f"R_WRIST hidden in frames 40-49) at {session['timing']['frames_per_second']} frames/s")
+    print(format_evaluation(result))
+    print(f"\nresults: {results_dir}/ (markers.csv, twist.csv, palm.csv, session.json, eval.json"
+          + (f", {report.name}" if report else "") + f"); the recording and its ground truth: {recording_dir}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twistcap", formatter_class=_formatter,
                      description="Motion capture from one RGB-D or stereo camera: colour markers, joint "
@@ -266,6 +307,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
     p.add_argument("--truth", type=Path, required=True, help="the synthetic recording (with its truth/ folder)")
     p.set_defaults(func=cmd_eval)
+
+    p = _command(sub, "demo", "Render a built-in example, run the whole pipeline on it and score it.",
+                 "twistcap demo demo_out")
+    p.add_argument("out", type=Path, nargs="?", default=Path("demo_out"), help="output folder (default demo_out)")
+    p.add_argument("--frames", type=int, default=90)
+    p.add_argument("--overwrite", action="store_true", help="render the example again even if present")
+    p.set_defaults(func=cmd_demo)
 
     p = _command(sub, "calibrate-stereo", "Calibrate a stereo rig from chessboard pairs; write stereo.yaml (OpenCV).",
                  "twistcap calibrate-stereo --left 'L/*.jpg' --right 'R/*.jpg' --board 9x6 --square 0.025 "
