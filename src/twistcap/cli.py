@@ -236,6 +236,38 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from .export import write_c3d, write_csv_wide, write_trc
+    from .io.recording import read_json
+    from .io.results import read_markers_csv
+    from .kinematics import fill_gaps, lowpass
+
+    _, _, names, data = read_markers_csv(args.results / "markers.csv")
+    session = read_json(args.results / "session.json", "session.json")
+    fps = float(session.get("recording", {}).get("fps") or 0)
+    if not fps > 0:
+        raise InputError(f"{args.results / 'session.json'}: no recording fps")
+    x = data["positions"]
+    if args.fill_gaps:
+        x = fill_gaps(x, max_gap=args.fill_gaps)
+    if args.lowpass:
+        x = lowpass(x, fps, args.lowpass)
+    out = args.out or args.results / {"c3d": "markers.c3d", "trc": "markers.trc", "csv": "markers_wide.csv"}[args.format]
+    {"c3d": write_c3d, "trc": write_trc, "csv": write_csv_wide}[args.format](out, x, names, fps)
+    missing = float(np.mean(~np.isfinite(x).all(axis=2)))
+    print(f"wrote {out}: {x.shape[0]} frames, {len(names)} markers at {fps:g} Hz "
+          f"({100 * missing:.1f} % samples missing{'' if args.format == 'csv' else '; lab frame, Y up, mm'})")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .report import write_report
+
+    out = write_report(args.results, truth=args.truth)
+    print(f"wrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twistcap", formatter_class=_formatter,
                      description="Motion capture from one RGB-D or stereo camera: colour markers, joint "
@@ -307,6 +339,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
     p.add_argument("--truth", type=Path, required=True, help="the synthetic recording (with its truth/ folder)")
     p.set_defaults(func=cmd_eval)
+
+    p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, with optional gap filling "
+                                "and low-pass filtering.", "twistcap export results --format trc --fill-gaps 10 "
+                                                           "--lowpass 6")
+    p.add_argument("results", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
+    p.add_argument("--format", choices=["c3d", "trc", "csv"], required=True)
+    p.add_argument("--fill-gaps", type=int, default=0, help="fill gaps of up to N frames (cubic spline)")
+    p.add_argument("--lowpass", type=float, default=0.0, help="zero-lag Butterworth cut-off in Hz (0: none)")
+    p.add_argument("--out", type=Path, help="output file (default results/markers.c3d, .trc or markers_wide.csv)")
+    p.set_defaults(func=cmd_export)
+
+    p = _command(sub, "report", "Plots of a session and an HTML page (report.html in the results folder).",
+                 "twistcap report results --truth rec")
+    p.add_argument("results", type=Path)
+    p.add_argument("--truth", type=Path, help="a synthetic recording: draw its ground truth too")
+    p.set_defaults(func=cmd_report)
 
     p = _command(sub, "demo", "Render a built-in example, run the whole pipeline on it and score it.",
                  "twistcap demo demo_out")
