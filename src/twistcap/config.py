@@ -362,9 +362,8 @@ class SessionConfig:
         return [link for link in self.link if link.twist]
 
 
-def load_session_config(path: str | Path, **overrides) -> SessionConfig:
-    """Load ``markers.toml``; errors name the file and the key."""
-    data = load_toml(path)
+def _apply_overrides(data: dict, overrides: dict) -> dict:
+    """Set dotted keys (``"twist.method"``) of a TOML dict; None values are skipped."""
     for key, value in overrides.items():
         if value is None:
             continue
@@ -373,6 +372,12 @@ def load_session_config(path: str | Path, **overrides) -> SessionConfig:
         for part in parts[:-1]:
             target = target.setdefault(part, {})
         target[parts[-1]] = value
+    return data
+
+
+def load_session_config(path: str | Path, **overrides) -> SessionConfig:
+    """Load ``markers.toml``, then keyword overrides (dotted names); errors name the file and the key."""
+    data = _apply_overrides(load_toml(path), overrides)
     if "marker" not in data:
         raise InputError(f"{path}: no [[marker]] table")
     return from_dict(SessionConfig, data, f"{path}:")
@@ -394,18 +399,10 @@ def load_toml(path: str | Path) -> dict:
 
 def load_synth_config(path: str | Path | None = None, **overrides) -> SynthConfig:
     """SynthConfig from a TOML file (or defaults), then keyword overrides (dotted names allowed)."""
-    data = load_toml(path) if path else {}
-    for key, value in overrides.items():
-        if value is None:
-            continue
-        target = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            target = target.setdefault(part, {})
-        target[parts[-1]] = value
+    data = _apply_overrides(load_toml(path) if path else {}, overrides)
     return from_dict(SynthConfig, data, f"{path or 'synth config'}:")
 
 
-__all__ = ["FlowConfig", "HCHConfig", "HideSpan", "StereoConfig", "load_stereo_config", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion", "SensorConfig", "SessionConfig",
-           "SynthConfig", "TrackerConfig", "TwistConfig", "load_session_config", "load_synth_config", "load_toml", "to_dict",
-           "to_toml"]
+__all__ = ["FlowConfig", "HCHConfig", "HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion",
+           "SensorConfig", "SessionConfig", "StereoConfig", "SynthConfig", "TrackerConfig", "TwistConfig",
+           "load_session_config", "load_stereo_config", "load_synth_config", "load_toml", "to_dict", "to_toml"]

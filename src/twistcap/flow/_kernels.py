@@ -82,6 +82,18 @@ def smallest_eigenvector(a00, a01, a02, a11, a12, a22):
     return out
 
 
+@njit(cache=True)
+def _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz):
+    """Centroid and camera-facing unit normal from the sums of n offsets e = q - p and their products."""
+    mx, my, mz = sx / n, sy / n, sz / n
+    nv = smallest_eigenvector(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz, syy / n - my * my,
+                              syz / n - my * mz, szz / n - mz * mz)
+    cx, cy, cz = px + mx, py + my, pz + mz
+    if nv[0] * cx + nv[1] * cy + nv[2] * cz > 0:
+        nv = -nv
+    return mx, my, mz, cx, cy, cz, nv
+
+
 @njit(cache=True, fastmath=_FAST)
 def describe(points, colors, fx, u, v, params, desc, plane):
     """Descriptor of pixel (u, v) into ``desc`` (D,) and ``plane`` (6,); returns False when invalid.
@@ -140,12 +152,7 @@ def describe(points, colors, fx, u, v, params, desc, plane):
             szz += ez * ez
     if n < min_points:
         return False
-    mx, my, mz = sx / n, sy / n, sz / n
-    nv = smallest_eigenvector(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz, syy / n - my * my,
-                              syz / n - my * mz, szz / n - mz * mz)
-    cx, cy, cz = px + mx, py + my, pz + mz
-    if nv[0] * cx + nv[1] * cy + nv[2] * cz > 0:
-        nv = -nv
+    mx, my, mz, cx, cy, cz, nv = _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz)
     mean_l = max(sl / n, 1e-6)
     counts = np.zeros(4)
     for k in range(n):
@@ -397,12 +404,7 @@ def fit_planes(points, fx, us, vs, radius, min_points, out):
                 szz += ez * ez
         if n < min_points:
             continue
-        mx, my, mz = sx / n, sy / n, sz / n
-        nv = smallest_eigenvector(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz, syy / n - my * my,
-                                  syz / n - my * mz, szz / n - mz * mz)
-        cx, cy, cz = px + mx, py + my, pz + mz
-        if nv[0] * cx + nv[1] * cy + nv[2] * cz > 0:
-            nv = -nv
+        _, _, _, cx, cy, cz, nv = _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz)
         out[i, 0], out[i, 1], out[i, 2] = cx, cy, cz
         out[i, 3], out[i, 4], out[i, 5] = nv[0], nv[1], nv[2]
 
