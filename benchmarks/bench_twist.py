@@ -41,7 +41,7 @@ def scenes(quick: bool) -> dict[str, dict]:
     if MOCAP.exists():
         s["tennis serve (60 fps)"] = dict(frames=180 if quick else 360, fps=60.0, motion="c3d",
                                           motion_file=str(MOCAP / "kinematics_tennis_serve.c3d"), c3d_start_s=3.0,
-                                          c3d_azimuth_deg=-60.0)  # seen from the serving arm's side
+                                          c3d_azimuth_deg=-60.0, c3d_distance_m=1.5)  # from the serving side
         s["Qualisys walk (60 fps)"] = dict(frames=100, fps=60.0, motion="c3d", motion_file=str(MOCAP / "Qualisys.c3d"),
                                            c3d_distance_m=1.3)
         s["Vicon walk (60 fps)"] = dict(frames=160, fps=60.0, motion="c3d",
