@@ -92,3 +92,19 @@ def test_gap_warning_is_one_line(short_recording, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("twistcap: warning:") and "jump from 4 to 6" in err
     assert main(["info", str(copy), "--strict"]) == 2
+
+
+def test_run_on_corrupt_frame_leaves_no_output(short_recording, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "rec"
+    shutil.copytree(short_recording, copy)
+    bad = copy / "depth" / "000007.png"
+    bad.write_bytes(bad.read_bytes()[:100])
+    out = tmp_path / "res"
+    assert main(["run", str(copy), "--config", str(copy / "markers.toml"), "--out", str(out)]) == 2
+    line = _error_line(capsys)
+    assert "depth/000007.png" in line and "truncated" in line
+    assert not any(out.glob("*.csv")) and not (out / "session.json").exists()
+    assert main(["track", str(copy), "--config", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
+    assert "missing.toml: config file not found" in _error_line(capsys)
