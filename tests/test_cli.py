@@ -108,3 +108,14 @@ def test_run_on_corrupt_frame_leaves_no_output(short_recording, tmp_path, capsys
     assert not any(out.glob("*.csv")) and not (out / "session.json").exists()
     assert main(["track", str(copy), "--config", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
     assert "missing.toml: config file not found" in _error_line(capsys)
+
+
+def test_batch_runs_each_and_reports_failures(short_recording, tmp_path, capsys):
+    out = tmp_path / "out"
+    missing = tmp_path / "missing_rec"
+    code = main(["batch", str(short_recording), str(missing), "--config", str(short_recording / "markers.toml"),
+                 "--out", str(out)])
+    assert code == 2
+    text = capsys.readouterr()
+    assert "missing_rec" in text.out and "failed: " in text.out and "1 of 2 recordings failed" in text.err
+    assert (out / short_recording.name / "twist.csv").exists() and not (out / "missing_rec").exists()

@@ -236,6 +236,35 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_batch(args) -> int:
+    """Run every recording into OUT/<recording name>/; one failure does not stop the others."""
+    from .config import load_session_config
+    from .io.recording import open_recording
+    from .pipeline import run
+
+    config = load_session_config(args.config, **{"twist.method": args.twist_method})
+    failures = 0
+    print(f"{'recording':<32} {'frames':>7} {'frames/s':>9}  result")
+    for path in args.recordings:
+        try:
+            recording = open_recording(path, camera=args.camera, stereo=config.stereo)
+            if config.twist_links:
+                session = run(recording, config, args.out / path.name)
+            else:
+                from .pipeline import track
+
+                session = track(recording, config, args.out / path.name)
+            print(f"{path.name:<32} {session['frames_processed']:>7} {session['timing']['frames_per_second']:>9}  "
+                  f"{args.out / path.name}/")
+        except TwistcapError as exc:
+            failures += 1
+            print(f"{path.name:<32} {'-':>7} {'-':>9}  failed: {exc}")
+    if failures:
+        sys.stderr.write(f"twistcap: error: {failures} of {len(args.recordings)} recordings failed\n")
+        return EXIT_INPUT
+    return 0
+
+
 def cmd_export(args) -> int:
     from .export import write_c3d, write_csv_wide, write_trc
     from .io.recording import read_json
@@ -339,6 +368,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
     p.add_argument("--truth", type=Path, required=True, help="the synthetic recording (with its truth/ folder)")
     p.set_defaults(func=cmd_eval)
+
+    p = _command(sub, "batch", "Run (or, without twist links, track) many recordings with one configuration.",
+                 "twistcap batch session1 session2 session3 --config markers.toml --out results")
+    p.add_argument("recordings", type=Path, nargs="+")
+    p.add_argument("--config", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="one sub-folder per recording is written here")
+    p.add_argument("--camera", choices=["tum-fr1", "tum-fr2", "tum-fr3"], help="TUM intrinsics preset")
+    p.add_argument("--twist-method", choices=["fit", "vote"])
+    p.set_defaults(func=cmd_batch)
 
     p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, with optional gap filling "
                                 "and low-pass filtering.", "twistcap export results --format trc --fill-gaps 10 "
