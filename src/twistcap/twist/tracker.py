@@ -18,7 +18,7 @@ import numpy as np
 from ..config import LinkSpec, SessionConfig
 from ..flow import hch_flow, sample_markers
 from ..flow.hch import FlowFrame
-from ..geometry import axis_angle_matrix, minimal_rotation, normalize, rigid
+from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..types import CameraModel, Flow3D, MarkerObservation
 from .estimate import fit_twist, vote
 from .link import link_frame, link_motion
@@ -67,8 +67,8 @@ class LinkTwist:
 
     def _sampled(self, ff: FlowFrame, ends, others) -> tuple[np.ndarray, np.ndarray]:
         """The link's region and invisible markers in ``ff`` (memoised: a frame is the start of two matches
-        when ``frame_gap`` > 1)."""
-        key = id(ff)
+        when ``frame_gap`` > 1). Keyed by frame number: an ``id()`` can be reused once a frame is freed."""
+        key = ff.index
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
             self._samples[key] = (mask, sample_markers(ff, mask, self.flow_config))
@@ -231,4 +231,4 @@ def rotate_about_limb(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray
     return (points - centre) @ R.T + centre
 
 
-__all__ = ["LinkTwist", "TwistEstimate", "rigid"]
+__all__ = ["LinkTwist", "TwistEstimate"]
