@@ -10,7 +10,6 @@ import numpy as np
 import sys
 import warnings
 from pathlib import Path
-from typing import Callable
 
 from . import __version__
 from .errors import InputError, TwistcapError
@@ -412,12 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_calibrate_stereo)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
     return parser
-
-
-_EXTRA_COMMANDS: list[Callable] = []
 
 
 def _showwarning(message, category, filename, lineno, file=None, line=None) -> None:

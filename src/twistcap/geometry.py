@@ -131,11 +131,6 @@ def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply 4x4 ``T`` to points (..., 3)."""
-    return points @ T[:3, :3].T + T[:3, 3]
-
-
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (3, 3)."""
     from scipy.spatial.transform import Rotation

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -20,17 +21,6 @@ from .io.results import MarkerCsvWriter, write_session
 from .types import Frame
 
 Progress = Callable[[int, int], None]
-
-
-def timed_frames(recording: Recording, timer: StageTimer) -> Iterator[Frame]:
-    """Frames of ``recording``, with decoding time booked as the stage ``decode``."""
-    it = iter(recording)
-    while True:
-        with timer.stage("decode"):
-            frame = next(it, None)
-        if frame is None:
-            return
-        yield frame
 
 
 def marker_quality(counts: dict[str, int], frames: int) -> dict:
@@ -51,9 +41,10 @@ def track(recording: Recording, config: SessionConfig, out: str | Path, *, basel
         MarkerTracker(config, recording.camera, stereo_q=recording.stereo_q)
     counts = {m.name: 0 for m in config.marker}
     n = 0
+    decoded = DecodedFrames(recording, timer)
     with atomic_file(out / "markers.csv", newline="") as handle:
         writer = MarkerCsvWriter(handle)
-        for frame in timed_frames(recording, timer):
+        for frame in decoded:
             with timer.stage("markers"):
                 observations = detector.update(frame)
             with timer.stage("write"):
@@ -65,6 +56,7 @@ def track(recording: Recording, config: SessionConfig, out: str | Path, *, basel
                 progress(n, len(recording))
     session = _session(recording, config, "track-baseline" if baseline else "track", timer, n,
                        {"markers": marker_quality(counts, n)})
+    session["timing"]["decode_seconds_in_reader_thread"] = round(decoded.reader_seconds, 4)
     write_session(out / "session.json", session)
     return session
 
@@ -108,20 +100,29 @@ def prefetch(frames: Iterator[Frame], depth: int = 3) -> Iterator[Frame]:
         stop.set()
 
 
-class _TimedDecode:
-    """Frames of a recording with the time spent decoding them (in whichever thread does it)."""
+class DecodedFrames:
+    """Frames of a recording decoded ahead in a reader thread (:func:`prefetch`). The main thread's waiting
+    is booked in ``timer`` as ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds``."""
 
-    def __init__(self, recording: Recording) -> None:
+    def __init__(self, recording: Recording, timer: StageTimer) -> None:
         self.recording = recording
-        self.seconds = 0.0
+        self.timer = timer
+        self.reader_seconds = 0.0
 
-    def __iter__(self) -> Iterator[Frame]:
-        import time
-
+    def _read(self) -> Iterator[Frame]:
         for position in range(len(self.recording)):
             t0 = time.perf_counter()
             frame = self.recording.read(position)
-            self.seconds += time.perf_counter() - t0
+            self.reader_seconds += time.perf_counter() - t0
+            yield frame
+
+    def __iter__(self) -> Iterator[Frame]:
+        frames = prefetch(self._read())
+        while True:
+            with self.timer.stage("decode_wait"):
+                frame = next(frames, None)
+            if frame is None:
+                return
             yield frame
 
 
@@ -160,20 +161,12 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
     links = [LinkTwist(link, config, camera) for link in config.twist_links]
     counts = {m.name: 0 for m in config.marker}
     link_stats = {link.name: {"estimated": 0, "flows": 0, "confidence": 0.0} for link in config.twist_links}
-    decode = _TimedDecode(recording)
+    decoded = DecodedFrames(recording, timer)
     n = 0
-    import time
-
     with atomic_file(out / "markers.csv", newline="") as mh, atomic_file(out / "twist.csv", newline="") as th, \
             atomic_file(out / "palm.csv", newline="") as ph:
         markers_out, twist_out, palm_out = MarkerCsvWriter(mh), TwistCsvWriter(th), PalmCsvWriter(ph)
-        frames = prefetch(iter(decode))
-        while True:
-            t0 = time.perf_counter()
-            frame = next(frames, None)
-            timer.seconds["decode_wait"] = timer.seconds.get("decode_wait", 0.0) + time.perf_counter() - t0
-            if frame is None:
-                break
+        for frame in decoded:
             with timer.stage("markers"):
                 observations = tracker.update(frame)
             obs = {o.name: o for o in observations}
@@ -203,7 +196,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
                    "mean_confidence": round(st["confidence"] / max(st["estimated"], 1), 3)}
             for name, st in link_stats.items()}}
         session = _session(recording, config, "run", timer, n, quality)
-        session["timing"]["decode_seconds_in_reader_thread"] = round(decode.seconds, 4)
+        session["timing"]["decode_seconds_in_reader_thread"] = round(decoded.reader_seconds, 4)
         session["twist_method"] = config.twist.method
         write_session(out / "session.json", session)
     return session

@@ -122,14 +122,20 @@ def depth_to_points(depth: np.ndarray, camera: CameraModel) -> np.ndarray:
     return points
 
 
+def metres_to_units(depth_m: np.ndarray, scale: float) -> np.ndarray:
+    """uint16 depth (value = metres * scale, rounded; 0 = invalid) from metres (NaN, inf, <= 0 or too far for
+    16 bits are invalid)."""
+    v = np.asarray(depth_m, dtype=np.float64) * scale
+    ok = np.isfinite(v) & (v >= 0.5) & (v < 65535.5)
+    out = np.zeros(v.shape, dtype=np.uint16)
+    out[ok] = np.rint(v[ok]).astype(np.uint16)
+    return out
+
+
 def points_to_depth(points: np.ndarray, camera: CameraModel) -> np.ndarray:
     """uint16 depth image (value = metres * depth_scale, 0 invalid) from a point map."""
     check_shape("points", points, (camera.height, camera.width, 3))
-    z = points[..., 2].astype(np.float64) * camera.depth_scale
-    ok = np.isfinite(z) & (z > 0) & (z < 65535.5)
-    out = np.zeros(z.shape, dtype=np.uint16)
-    out[ok] = np.rint(z[ok]).astype(np.uint16)
-    return out
+    return metres_to_units(points[..., 2], camera.depth_scale)
 
 
 def _distort(x: np.ndarray, y: np.ndarray, coeffs: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any
 
 import numpy as np
 
@@ -165,7 +165,3 @@ def _json_default(obj: Any) -> Any:
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
-
-def iter_rows(path: Path) -> Iterator[dict[str, str]]:
-    with open(path, newline="") as handle:
-        yield from csv.DictReader(handle)

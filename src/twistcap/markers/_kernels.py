@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a dependency; keep the NumPy path importable without it
-    njit = None
+from numba import njit
 
 
 def _upper_median(x):
@@ -152,12 +149,9 @@ def _blob_position(points, rows, cols, radius, outlier_m, iterations):
     return c
 
 
-if njit is not None:
-    _upper_median = njit(cache=True)(_upper_median)
-    _solve3 = njit(cache=True)(_solve3)
-    blob_position = njit(cache=True)(_blob_position)
-else:  # pragma: no cover
-    blob_position = _blob_position
+_upper_median = njit(cache=True)(_upper_median)
+_solve3 = njit(cache=True)(_solve3)
+blob_position = njit(cache=True)(_blob_position)
 
 
 def _component_pixels(labels, k, x, y, w, h, u0, v0):
@@ -198,9 +192,5 @@ def _mean_hsv(hsv, rows, cols, u0, v0, hue_reference):
     return out
 
 
-if njit is not None:
-    component_pixels = njit(cache=True)(_component_pixels)
-    mean_hsv_at = njit(cache=True)(_mean_hsv)
-else:  # pragma: no cover
-    component_pixels = _component_pixels
-    mean_hsv_at = _mean_hsv
+component_pixels = njit(cache=True)(_component_pixels)
+mean_hsv_at = njit(cache=True)(_mean_hsv)

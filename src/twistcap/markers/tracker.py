@@ -137,11 +137,12 @@ class MarkerTracker:
         return (max(0, int(u - half)), min(W, int(u + half) + 1), max(0, int(v - half)), min(H, int(v + half) + 1))
 
     # --- detection ------------------------------------------------------------------------------------
-    def _blobs(self, frame: Frame, rect: tuple[int, int, int, int], members: list[_State]) -> list[_Blob]:
+    def _blobs(self, image: np.ndarray, rect: tuple[int, int, int, int], members: list[_State]) -> list[_Blob]:
+        """Blobs of the members' colours in ``rect`` (u0, u1, v0, v1) of an (H, W, 3) RGB image."""
         u0, u1, v0, v1 = rect
         if u1 - u0 < 2 or v1 - v0 < 2:
             return []
-        hsv = cv2.cvtColor(frame.color[v0:v1, u0:u1], cv2.COLOR_RGB2HSV)
+        hsv = cv2.cvtColor(image[v0:v1, u0:u1], cv2.COLOR_RGB2HSV)
         mask = None
         for s in members:
             low, high, wraps = s.bounds
@@ -163,7 +164,7 @@ class MarkerTracker:
     def _group_blobs(self, frame: Frame, members: list[_State]) -> list[_Blob]:
         """Blobs in the union of the members' windows (overlapping windows merged, so no blob twice)."""
         if len(members) == 1:
-            return self._blobs(frame, self._window(members[0]), members)
+            return self._blobs(frame.color, self._window(members[0]), members)
         rects = [list(self._window(s)) for s in members]
         merged = True
         while merged and len(rects) > 1:
@@ -180,7 +181,7 @@ class MarkerTracker:
                     break
         blobs = []
         for rect in rects:
-            blobs += self._blobs(frame, tuple(rect), members)
+            blobs += self._blobs(frame.color, tuple(rect), members)
         return blobs
 
     # --- assignment -----------------------------------------------------------------------------------
@@ -314,7 +315,7 @@ class MarkerTracker:
         u0, u1 = max(0, int(b.u - d_hi - 2 * r)), min(W, int(b.u - d_lo + 2 * r + 1))
         if u1 - u0 < 2 or v1 - v0 < 2:
             return None
-        blobs = self._blobs(Frame(frame.index, frame.time_s, frame.right, frame.points), (u0, u1, v0, v1), [s])
+        blobs = self._blobs(frame.right, (u0, u1, v0, v1), [s])
         best, best_cost = None, np.inf
         for c in blobs:
             if not 0.6 * b.area <= c.area <= 1.6 * b.area or abs(c.v - b.v) > 0.25 * r + 1.0:

@@ -17,7 +17,8 @@ from ..types import CameraModel
 from .motion import SceneMotion, crossing_motion, motion_from_c3d, motion_from_csv, parametric_motion
 from .render import render
 from .scene import SceneModel
-from .sensor import NoiseBank, lighting_gain, noisy_color, noisy_depth, to_depth_units
+from ..calib.camera import metres_to_units
+from .sensor import NoiseBank, lighting_gain, noisy_color, noisy_depth
 from .truth import TruthWriter
 
 
@@ -108,7 +109,7 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
             if config.stereo:
                 writer.add_stereo(t, color, scene, rays, gain, rng)
             else:
-                depth = to_depth_units(noisy_depth(result.depth, config.sensor, rng, bank), camera.depth_scale)
+                depth = metres_to_units(noisy_depth(result.depth, config.sensor, rng, bank), camera.depth_scale)
                 writer.add(t, color, depth)
             truth.add(t, result, prims, owners)
             if progress:
@@ -123,7 +124,3 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
     return {"path": str(out), "frames": T, "seconds": elapsed, "render_fps": T / max(render_s, 1e-9),
             "total_fps": T / max(elapsed, 1e-9)}
 
-
-def check_output_folder(out: Path, overwrite: bool) -> None:
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise InputError(f"{out}: folder exists and is not empty (use --overwrite to replace it)")

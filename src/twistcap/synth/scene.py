@@ -124,8 +124,6 @@ class SceneModel:
         self.bodies += [f"{s}_UPPERARM", f"{s}_FOREARM"]
         self.joints.update({f"{s}_SHOULDER": arm.shoulder, f"{s}_ELBOW": arm.elbow, f"{s}_WRIST": arm.wrist})
         self.twist_increments_deg[f"{s}_FOREARM"] = arm.twist_increments_deg()
-        self.forearm_length = getattr(self, "forearm_length", {})
-        self.forearm_length[s] = float(np.median(np.linalg.norm(arm.wrist - arm.elbow, axis=1)))
 
         # Shoulder marker on the acromion: up and a little forward of the joint, fixed to the torso.
         Rt = self.motion.torso_rotation

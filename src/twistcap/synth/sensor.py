@@ -62,15 +62,6 @@ def noisy_depth(depth: np.ndarray, config, rng: np.random.Generator, bank: Noise
     return z
 
 
-def to_depth_units(z: np.ndarray, scale: float) -> np.ndarray:
-    """Metres (NaN invalid) -> uint16 sensor units (0 invalid)."""
-    v = z.astype(np.float64) * scale
-    ok = np.isfinite(v) & (v > 0.5) & (v < 65535)
-    out = np.zeros(z.shape, dtype=np.uint16)
-    out[ok] = np.rint(v[ok]).astype(np.uint16)
-    return out
-
-
 def noisy_color(color: np.ndarray, gain: float, config, rng: np.random.Generator,
                 bank: NoiseBank | None = None) -> np.ndarray:
     """Shaded colour (float 0..1) -> uint8 RGB with gain and Gaussian noise."""

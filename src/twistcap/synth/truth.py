@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..calib.camera import metres_to_units
 from ..io.images import read_depth, read_label_png, write_png
 
 TRUTH_DEPTH_SCALE = 10000.0
@@ -45,11 +46,7 @@ class TruthWriter:
             self.n_px[frame, k] = counts[self.primitive_names.index(marker.name) + 1]
         if self.images:
             write_png(self.root / "labels" / f"{frame:06d}.png", render.labels)
-            z = render.depth.astype(np.float64) * TRUTH_DEPTH_SCALE
-            ok = np.isfinite(z) & (z < 65535)
-            depth = np.zeros(z.shape, dtype=np.uint16)
-            depth[ok] = np.rint(z[ok]).astype(np.uint16)
-            write_png(self.root / "depth" / f"{frame:06d}.png", depth)
+            write_png(self.root / "depth" / f"{frame:06d}.png", metres_to_units(render.depth, TRUTH_DEPTH_SCALE))
 
     def finish(self) -> None:
         sc = self.scene
