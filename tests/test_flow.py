@@ -207,7 +207,7 @@ def test_plane_point_lies_on_the_ray_and_the_plane():
 
 
 def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
-    from twistcap.flow.lk import gradients, masked_lk_reference, stereo_lk_reference
+    from twistcap.flow.lk import gradients, masked_lk_reference
 
     rec, truth = open_recording(marker_recording), SynthTruth(marker_recording)
     fa, fb = rec.read(3), rec.read(4)
@@ -229,10 +229,3 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-6)
     # converges onto the true end point
     assert np.median(np.linalg.norm(out[ok] - project(end, rec.camera)[ok], axis=1)) < 0.3
-    d0 = np.full(len(px), 40.0)
-    us, vs = px[:, 0] + 0.3, px[:, 1].astype(float)
-    sref, sok_ref = stereo_lk_reference(T, I, us, vs, d0 - 39.0, 4)
-    sout, sok = np.empty(len(px)), np.zeros(len(px), bool)
-    K.stereo_lk(T, I, us, vs, d0 - 39.0, 4, 10, sout, sok)
-    np.testing.assert_array_equal(sok, sok_ref)
-    np.testing.assert_allclose(sout[sok], sref[sok], atol=1e-6)

@@ -127,3 +127,37 @@ def test_stereo_recording_bad_input(stereo_recording, tmp_path):
     (copy / "stereo.yaml").unlink()
     with pytest.raises(InputError, match="stereo calibration not found"):
         open_recording(copy)
+
+
+def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
+    """The flow-end depth refinement: sub-pixel disparity on the forearms, kernel equal to its NumPy twin, and
+    better than SGBM's own disparity at the same points."""
+    from twistcap.flow import _kernels as K
+    from twistcap.flow import prepare_frame
+    from twistcap.flow.lk import stereo_lk_reference
+
+    rec, truth = open_recording(stereo_recording), SynthTruth(stereo_recording)
+    frame = rec.read(2)
+    ff = prepare_frame(frame, rec.camera, load_session_config(stereo_recording / "markers.toml").flow.hch,
+                       None, rec.stereo_q)
+    labels = truth.labels(2)
+    forearm = (labels == truth.primitive_names.index("R_forearm") + 1) | (
+        labels == truth.primitive_names.index("L_forearm") + 1)
+    z = frame.depth
+    v, u = np.nonzero(forearm & np.isfinite(z))
+    pick = np.random.default_rng(0).choice(len(u), 150, replace=False)
+    u, v = u[pick].astype(float), v[pick].astype(float)
+    fb = rec.stereo_q[2, 3] / abs(rec.stereo_q[3, 2])
+    d_true = fb / truth.depth(2)[v.astype(int), u.astype(int)]
+    d_sgbm = fb / z[v.astype(int), u.astype(int)]
+    depth = ff.points[..., 2]
+    out, ok = np.empty(len(u)), np.zeros(len(u), bool)
+    K.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 5, 0.02, 10, out, ok)
+    ref, ok_ref = stereo_lk_reference(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 5, 0.02)
+    np.testing.assert_array_equal(ok, ok_ref)
+    np.testing.assert_allclose(out[ok], ref[ok], atol=1e-5)
+    assert ok.mean() > 0.9
+    err_lk, err_sgbm = np.abs(out[ok] - d_true[ok]), np.abs(d_sgbm[ok] - d_true[ok])
+    # measured: median 0.07 px (1.6 mm at 1.2 m with B = 0.12 m, f = 525 px) against SGBM's 0.12 px
+    assert np.median(err_lk) < 0.09
+    assert np.median(err_lk) < 0.75 * np.median(err_sgbm)

@@ -93,6 +93,44 @@ def test_measured_angle_rejects_wrong_flows(rng):
     assert np.isnan(fit_twist(pts[:5], end[:5], np.array([1.0, 0.0, 0.0]), CONFIG).rate_rad)  # too few flows
 
 
+def _along_ray_noise(points, sigma, rng):
+    """Move points along their viewing rays by N(0, sigma) metres (a depth sensor's error)."""
+    return points * (1.0 + rng.normal(0.0, sigma, len(points)) / np.linalg.norm(points, axis=1))[:, None]
+
+
+def test_joint_fit_beats_the_3d_fit_when_depth_is_the_noisy_part(rng):
+    """Stereo-like flows: depths off by 2 mm along the rays, image positions by 0.2 mm across them. The joint
+    fit (start depths as unknowns, depths down-weighted) is unbiased and far more precise than 3D Kabsch; a
+    fit that took the noisy start depths as exact lever arms would read low."""
+    pts, _, axis_pt = limb_surface(n=250, seed=3)
+    x = np.array([1.0, 0.0, 0.0])
+    joint = TwistConfig(fit_space="joint")
+    errors = {"3d": [], "joint": []}
+    for trial in range(20):
+        theta = 6.0 if trial % 2 else -6.0
+        R = axis_angle_matrix(x, np.radians(theta))
+        end = (pts - axis_pt) @ R.T + axis_pt + [0.002, -0.001, 0.003]
+        end = end + np.cross(normalize(end), rng.normal(0, 0.0002, end.shape))  # across the rays
+        start, end = _along_ray_noise(pts, 0.002, rng), _along_ray_noise(end, 0.002, rng)
+        for name, cfg in (("3d", TwistConfig(fit_space="3d")), ("joint", joint)):
+            errors[name].append(np.degrees(fit_twist(start, end, x, cfg).rate_rad) - theta)
+    rmse = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    signed = np.array(errors["joint"]) * np.sign([(-1) ** (t + 1) for t in range(20)])
+    assert rmse["joint"] < 0.5 * rmse["3d"]
+    assert rmse["joint"] < 0.25  # degrees
+    assert abs(np.mean(signed)) < 0.1  # no scale bias
+
+
+def test_twist_settings_left_to_the_sensor():
+    auto = TwistConfig()
+    assert (auto.for_sensor(False).fit_space, auto.for_sensor(False).frame_gap) == ("3d", 2)
+    assert (auto.for_sensor(True).fit_space, auto.for_sensor(True).frame_gap) == ("joint", 1)
+    fixed = TwistConfig(fit_space="3d", frame_gap=3).for_sensor(True)
+    assert (fixed.fit_space, fixed.frame_gap) == ("3d", 3)
+    with pytest.raises(Exception, match="twist.frame_gap"):
+        TwistConfig(frame_gap=-1)
+
+
 @pytest.fixture(scope="module")
 def run_out(marker_recording, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")

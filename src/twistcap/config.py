@@ -18,7 +18,7 @@ The marker/run configuration (``markers.toml``) looks like::
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -246,9 +246,12 @@ class FlowConfig:
     coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
     coherence_neighbours: int = 8
     lk_depth_jump_m: float = 0.0  # no Lucas-Kanade where its window spans a larger depth range (0: always)
+    stereo_lk_half_window_px: int = 5  # stereo: slanted-window disparity refinement at the flow ends ...
+    stereo_lk_depth_tol_m: float = 0.02  # ... over window pixels within this depth of the centre's
 
     def __post_init__(self) -> None:
-        _positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px")
+        _positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px",
+                  "stereo_lk_half_window_px", "stereo_lk_depth_tol_m")
         if not 0 < self.ratio <= 1:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
 
@@ -305,8 +308,12 @@ class TwistConfig:
     min_flows: int = 20  # fewer accepted flows: the rate is not estimated
     inlier_m: float = 0.002  # rigid-fit residual floor for inliers (metres)
     inlier_sigma: float = 2.5  # ... or this many robust standard deviations, if larger
+    fit_space: Literal["auto", "3d", "joint"] = "auto"  # rigid fit of the flows: 3D Kabsch, or joint with
+    #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: by sensor
+    depth_weight: float = -1.0  # joint: weight of depths against image positions; < 0: from the residuals
     predict_twist: bool = True  # search around points turned by the last measured rate
-    frame_gap: int = 2  # > 1: also match frame t against t-k and fuse, to lift slow twist above noise
+    frame_gap: int = 0  # > 1: also match frame t against t-k and fuse, to lift slow twist above noise;
+    #                     0: by sensor (see for_sensor): 2 for RGB-D, 1 for stereo
     smoothing: Literal["none", "kalman"] = "none"  # kalman: see rate_change_deg (tried; not better here)
     rate_change_deg: float = 1.0  # Kalman process noise: expected change of the rate per frame (deg/frame)
     deadband_sigma: float = 0.0  # |rate| below this many standard errors reads as no twist (0: off)
@@ -316,10 +323,21 @@ class TwistConfig:
     vote_angle_deg: float = 3.0  # vote: rotation credited per frame (the paper's constant)
 
     def __post_init__(self) -> None:
-        _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "frame_gap",
-                  "vote_threshold_m")
+        _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m")
+        if self.frame_gap < 0:
+            raise InputError(f"twist.frame_gap: must be 0 (by sensor) or positive, got {self.frame_gap}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
+
+    def for_sensor(self, stereo: bool) -> "TwistConfig":
+        """The settings left to the sensor ("auto", 0) made concrete. Measured on the synthetic arms: depth
+        from stereo disparity is noisier along the viewing rays than RGB-D depth and spatially correlated,
+        so the joint fit beats the 3D one there (rate RMSE 1.8 -> 0.7 deg/frame) but on RGB-D it drifts
+        (3 s without twist: 4.1 deg against 2.0); fusing frame t-2 halves RGB-D's drift but doubles the
+        per-frame noise of stereo's rates."""
+        fit = self.fit_space if self.fit_space != "auto" else ("joint" if stereo else "3d")
+        gap = self.frame_gap if self.frame_gap > 0 else (1 if stereo else 2)
+        return replace(self, fit_space=fit, frame_gap=gap)
 
 
 @dataclass(frozen=True)

@@ -158,7 +158,8 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
     timer = StageTimer()
     camera = recording.camera
     tracker = MarkerTracker(config, camera, stereo_q=recording.stereo_q)
-    links = [LinkTwist(link, config, camera) for link in config.twist_links]
+    stereo = recording.stereo_q is not None
+    links = [LinkTwist(link, config, camera, stereo=stereo) for link in config.twist_links]
     counts = {m.name: 0 for m in config.marker}
     link_stats = {link.name: {"estimated": 0, "flows": 0, "confidence": 0.0} for link in config.twist_links}
     decoded = DecodedFrames(recording, timer)
@@ -198,6 +199,9 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
         session = _session(recording, config, "run", timer, n, quality)
         session["timing"]["decode_seconds_in_reader_thread"] = round(decoded.reader_seconds, 4)
         session["twist_method"] = config.twist.method
+        session["twist_for_sensor"] = {"sensor": "stereo" if stereo else "rgbd",
+                                       "fit_space": links[0].config.fit_space if links else None,
+                                       "frame_gap": links[0].config.frame_gap if links else None}
         write_session(out / "session.json", session)
     return session
 

@@ -537,60 +537,92 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
 
 
 @njit(cache=True, fastmath=_FAST)
-def stereo_lk(left, right, us, vs, d0, half, iterations, out, ok):
-    """Sub-pixel disparity at (us, vs) (may be fractional) of a rectified pair by 1-D Lucas-Kanade along the
-    row, from ``d0``: minimises the zero-mean difference of the left window and the right window shifted by
-    the disparity. Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
-    n = (2 * half + 1) ** 2
-    tl = np.empty(n)
+def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, ok):
+    """Sub-pixel disparity at (us, vs) by Lucas-Kanade along the row with a slanted window (the disparity
+    varies over it as d + a dx + b dy, a surface plane), so that a window wide enough to average image noise
+    is not biased where the surface is inclined. (A curved, six-term window was tried: no better.) Window pixels whose depth (``depth``, metres) differs from the centre's by more than ``depth_tol`` are left
+    out (another surface). Gauss-Newton, zero-mean. Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
+    H, W = left.shape[0], left.shape[1]
+    n_max = (2 * half + 1) ** 2
+    m = 3
+    tl = np.empty(n_max)
+    basis = np.empty((n_max, m))
+    sr = np.empty(n_max)
+    g = np.empty(n_max)
     for i in range(len(us)):
         ok[i] = False
         out[i] = np.nan
-        d = d0[i]
-        if not d == d:
+        if not d0[i] == d0[i]:
             continue
         u, v = us[i], vs[i]
-        k = 0
+        ci, cj = int(v + 0.5), int(u + 0.5)
+        if ci < 0 or ci >= H or cj < 0 or cj >= W:
+            continue
+        zc = depth[ci, cj]
+        n = 0
         tm = 0.0
         for dy in range(-half, half + 1):
             for dx in range(-half, half + 1):
-                tl[k] = _bilinear_at(left, u + dx, v + dy)
-                tm += tl[k]
-                k += 1
+                ii, jj = ci + dy, cj + dx
+                if ii < 0 or ii >= H or jj < 0 or jj >= W:
+                    continue
+                z = depth[ii, jj]
+                if zc == zc and not (abs(z - zc) <= depth_tol):
+                    continue
+                x, y = dx / half, dy / half  # scaled: the normal matrix stays well conditioned
+                basis[n, 0] = 1.0
+                basis[n, 1] = x
+                basis[n, 2] = y
+                tl[n] = _bilinear_at(left, u + dx, v + dy)
+                tm += tl[n]
+                n += 1
+        if n < 4 * m:
+            continue
         tm /= n
         for k in range(n):
             tl[k] -= tm
+        p = np.zeros(m)
+        p[0] = d0[i]
         good = True
         for _ in range(iterations):
-            sr = np.empty(n)
-            gr = np.empty(n)
             sm = 0.0
             gm = 0.0
-            k = 0
-            for dy in range(-half, half + 1):
-                for dx in range(-half, half + 1):
-                    x = u + dx - d
-                    sr[k] = _bilinear_at(right, x, v + dy)
-                    gr[k] = 0.5 * (_bilinear_at(right, x + 1.0, v + dy) - _bilinear_at(right, x - 1.0, v + dy))
-                    sm += sr[k]
-                    gm += gr[k]
-                    k += 1
+            for k in range(n):
+                dk = 0.0
+                for j in range(m):
+                    dk += p[j] * basis[k, j]
+                x = u + basis[k, 1] * half - dk
+                y = v + basis[k, 2] * half
+                sr[k] = _bilinear_at(right, x, y)
+                g[k] = -0.5 * (_bilinear_at(right, x + 1.0, y) - _bilinear_at(right, x - 1.0, y))
+                sm += sr[k]
+                gm += g[k]
             sm /= n
             gm /= n
-            num = 0.0
-            den = 0.0
+            A = np.zeros((m, m))
+            b = np.zeros(m)
             for k in range(n):
-                e = (sr[k] - sm) - tl[k]
-                g = gr[k] - gm
-                num += g * e
-                den += g * g
-            if den < 1e-6:
+                e = tl[k] - (sr[k] - sm)
+                gk = g[k] - gm
+                for j in range(m):
+                    jj = gk * basis[k, j]
+                    b[j] += jj * e
+                    for l in range(j, m):
+                        A[j, l] += jj * gk * basis[k, l]
+            for j in range(m):
+                for l in range(j):
+                    A[j, l] = A[l, j]
+            if A[0, 0] < 1e-6 or abs(np.linalg.det(A)) < 1e-18:
                 good = False
                 break
-            step = num / den  # residual grows with -grad * delta(d): d += step
-            d += step
-            if abs(step) < 0.005:
+            step = np.linalg.solve(A, b)
+            small = True
+            for j in range(m):
+                p[j] += step[j]
+                if abs(step[j]) > 0.002:
+                    small = False
+            if small:
                 break
-        if good and abs(d - d0[i]) < 2.0:
-            out[i] = d
+        if good and abs(p[0] - d0[i]) < 2.0 and abs(p[1]) < 0.5 * half and abs(p[2]) < 0.5 * half:
+            out[i] = p[0]
             ok[i] = True

@@ -79,38 +79,59 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
     return out, ok
 
 
-def stereo_lk_reference(left: np.ndarray, right: np.ndarray, us: np.ndarray, vs: np.ndarray, d0: np.ndarray,
-                        half: int, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel disparity by 1-D Lucas-Kanade along rectified rows (NumPy reference of the kernel).
+def stereo_lk_reference(left: np.ndarray, right: np.ndarray, depth: np.ndarray, us: np.ndarray, vs: np.ndarray,
+                        d0: np.ndarray, half: int, depth_tol_m: float, iterations: int = 10
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel disparity at (us, vs) of a rectified pair by Lucas-Kanade along the rows with a slanted
+    window (NumPy reference of ``_kernels.stereo_lk``).
 
     SGBM's disparity is good to a fifth of a pixel on these scenes and its sub-pixel interpolation locks to
-    the pixel grid, a pattern that does not move with the surface; refining at the points that are
-    matched between frames removes that from the flows."""
+    the pixel grid, a pattern that does not move with the surface; refining at the points that are matched
+    between frames removes that from the flows. The disparity varies over the window as d + a dx + b dy (the
+    surface's plane): a fronto-parallel window on a limb's inclined flanks is biased, and the bias turns
+    with the limb. Measured on the synthetic stereo forearms: start-depth error median 1.7 mm with a
+    fronto-parallel 9x9 window, 1.1-1.2 mm slanted 9x9 to 11x11 (wider windows bend over the limb's
+    curvature). Window pixels whose depth differs from the centre's by more than ``depth_tol_m`` are left
+    out. Zero-mean residuals; Gauss-Newton on (d, a, b)."""
     out = np.full(len(us), np.nan)
     ok = np.zeros(len(us), dtype=bool)
-    dy, dx = np.mgrid[-half:half + 1, -half:half + 1]
-    dx, dy = dx.ravel().astype(np.float64), dy.ravel().astype(np.float64)
+    H, W = left.shape
+    dyg, dxg = np.mgrid[-half:half + 1, -half:half + 1]
     L, R = left.astype(np.float64), right.astype(np.float64)
     for i, (u, v, d) in enumerate(zip(us, vs, d0)):
         if not np.isfinite(d):
             continue
+        ci, cj = int(v + 0.5), int(u + 0.5)
+        if not (0 <= ci < H and 0 <= cj < W):
+            continue
+        ii, jj = ci + dyg.ravel(), cj + dxg.ravel()
+        inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+        dx, dy = dxg.ravel()[inside].astype(np.float64), dyg.ravel()[inside].astype(np.float64)
+        zc = depth[ci, cj]
+        if np.isfinite(zc):
+            same = np.abs(depth[ii[inside], jj[inside]] - zc) <= depth_tol_m
+            dx, dy = dx[same], dy[same]
+        if len(dx) < 12:
+            continue
         t = _bilinear(L, u + dx, v + dy)
         t = t - t.mean()
-        d_start = d
+        p = np.array([d, 0.0, 0.0])
         good = True
         for _ in range(iterations):
-            s = _bilinear(R, u + dx - d, v + dy)
-            g = 0.5 * (_bilinear(R, u + dx - d + 1.0, v + dy) - _bilinear(R, u + dx - d - 1.0, v + dy))
-            e = (s - s.mean()) - t
+            x = u + dx - (p[0] + p[1] * dx + p[2] * dy)
+            s = _bilinear(R, x, v + dy)
+            g = -0.5 * (_bilinear(R, x + 1.0, v + dy) - _bilinear(R, x - 1.0, v + dy))
+            e = t - (s - s.mean())
             g = g - g.mean()
-            den = float(g @ g)
-            if den < 1e-6:
+            J = np.stack([g, g * dx, g * dy], axis=1)
+            A = J.T @ J
+            if A[0, 0] < 1e-6 or abs(np.linalg.det(A)) < 1e-12:
                 good = False
                 break
-            step = float(g @ e) / den
-            d += step
-            if abs(step) < 0.005:
+            step = np.linalg.solve(A, J.T @ e)
+            p += step
+            if abs(step[0]) < 0.002 and abs(step[1]) * half < 0.002 and abs(step[2]) * half < 0.002:
                 break
-        if good and abs(d - d_start) < 2.0:
-            out[i], ok[i] = d, True
+        if good and abs(p[0] - d) < 2.0 and abs(p[1]) < 0.5 and abs(p[2]) < 0.5:
+            out[i], ok[i] = p[0], True
     return out, ok

@@ -129,17 +129,19 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
         end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
     if ff_a.stereo_q is not None and ff_b.stereo_q is not None:
-        start = stereo_refined(ff_a, pixels.astype(np.float64), start)
-        end = stereo_refined(ff_b, end_uv, end)
+        h, tol = config.stereo_lk_half_window_px, config.stereo_lk_depth_tol_m
+        start = stereo_refined(ff_a, pixels.astype(np.float64), start, h, tol)
+        end = stereo_refined(ff_b, end_uv, end, h, tol)
     valid &= np.isfinite(end).all(axis=1) & np.isfinite(start).all(axis=1)
     if config.coherence_px > 0:
         valid &= coherent(start, end_uv - pixels, valid, config.coherence_px, config.coherence_neighbours)
     return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv)
 
 
-def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int = 4) -> np.ndarray:
-    """Stereo frames: re-measure the depth of (M, 3) ``points`` seen at ``uv`` by sub-pixel 1-D Lucas-Kanade
-    between the rectified images, starting from the disparity the points imply."""
+def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int, depth_tol_m: float) -> np.ndarray:
+    """Stereo frames: re-measure the depth of (M, 3) ``points`` seen at ``uv`` by sub-pixel Lucas-Kanade
+    along the rectified rows (slanted window, :func:`twistcap.flow.lk.stereo_lk_reference`), starting from
+    the disparity the points imply."""
     Q = ff.stereo_q
     fb = Q[2, 3] / Q[3, 2]  # f * B (Q[3, 2] = -1 / Tx, Q[2, 3] = f; Tx < 0 for OpenCV's right camera)
     out = points.copy()
@@ -149,8 +151,8 @@ def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int 
     d0 = np.abs(fb) / points[sel, 2]
     d = np.empty(len(sel))
     ok = np.zeros(len(sel), dtype=np.bool_)
-    K.stereo_lk(ff.lightness_f32, ff.right_lightness, uv[sel, 0].astype(np.float64), uv[sel, 1].astype(np.float64),
-                d0, half, 10, d, ok)
+    K.stereo_lk(ff.lightness_f32, ff.right_lightness, ff.points[..., 2], uv[sel, 0].astype(np.float64),
+                uv[sel, 1].astype(np.float64), d0, half, depth_tol_m, 10, d, ok)
     homog = np.stack([uv[sel, 0], uv[sel, 1], d, np.ones(len(sel))], axis=1) @ Q.T
     refined = homog[:, :3] / homog[:, 3:]
     out[sel[ok]] = refined[ok]

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import swing_twist_angle
+from ..geometry import axis_angle_matrix, swing_twist_angle
 
 
 @dataclass(frozen=True)
@@ -99,9 +99,98 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
             break
         inliers = new
     R, t = kabsch(start[inliers], end[inliers])
+    if config.fit_space == "joint":
+        R, t, inliers, stderr = refine_joint(start, end, R, t, inliers, axis, config)
+    else:
+        stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
     rate = swing_twist_angle(R, axis)
-    stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
     return TwistFit(rate, stderr, int(inliers.sum()), float(inliers.mean()), R, t)
+
+
+def _across_basis(ray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.cross(ray, np.array([0.0, 1.0, 0.0]))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    return a, np.cross(ray, a)
+
+
+def _skew_minus(P: np.ndarray) -> np.ndarray:
+    """-[P]x for (N, 3) P: the derivative of exp(w) P with respect to w."""
+    S = np.zeros((len(P), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = P[:, 2], -P[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = -P[:, 2], P[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = P[:, 1], -P[:, 0]
+    return S
+
+
+def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray,
+                 axis: np.ndarray, config, iterations: int = 5):
+    """Maximum-likelihood rigid motion with each flow's start depth as an unknown (two-view bundle adjustment).
+
+    The start pixel's viewing ray is exact (it is where the invisible marker was sampled); its depth and the
+    end's depth are two noisy measurements, the end's image position a precise one. Each flow's point is
+    s_i d_i on its start ray, with s_i fitted alongside (R, t) to: the measured start depth, the end's
+    position across its ray and the end's depth along it, depths weighted by w = sigma_across / sigma_depth.
+    Unlike a fit that takes the start points as exact, the depth noise then neither enters the motion one to
+    one (3D Kabsch) nor biases the rate low through the lever arms (a PnP step). The per-flow unknowns are
+    eliminated in closed form (Schur complement). Returns (R, t, inliers, twist standard error).
+    """
+    d = start / np.linalg.norm(start, axis=1, keepdims=True)
+    s = np.linalg.norm(start, axis=1)
+    s_meas = s.copy()
+    ray = end / np.linalg.norm(end, axis=1, keepdims=True)
+    a, b = _across_basis(ray)
+    w = float(config.depth_weight)
+    if w < 0:  # from the data: across / along residual scales of the 3D fit (along holds two depth errors)
+        e = (start @ R.T + t - end)[inliers]
+        along = np.median(np.abs(np.sum(e * ray[inliers], axis=1)))
+        across = np.median(np.abs(np.concatenate([np.sum(e * a[inliers], axis=1), np.sum(e * b[inliers], axis=1)])))
+        w = float(np.clip(np.sqrt(2.0) * across / max(along, 1e-9), 0.05, 1.0))
+    B = np.stack([a, b, w * ray], axis=1)  # (N, 3, 3) residual directions of the end
+    n = len(start)
+    H = None
+    for it in range(iterations + 1):
+        X = s[:, None] * d
+        RX = X @ R.T
+        r = np.concatenate([(w * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
+        resid = np.linalg.norm(r, axis=1)
+        if it > 0:
+            scale = 1.4826 * float(np.median(resid[inliers]))
+            new = resid <= max(config.inlier_m, config.inlier_sigma * scale)
+            if new.sum() >= config.min_flows:
+                inliers = new
+        if it == iterations:
+            break
+        Jg = np.zeros((n, 4, 6))
+        Jg[:, 1:, :3] = B @ _skew_minus(RX)
+        Jg[:, 1:, 3:] = B
+        g = np.zeros((n, 4))
+        g[:, 0] = w
+        g[:, 1:] = np.einsum("nij,nj->ni", B, d @ R.T)
+        m = inliers
+        gg = np.sum(g * g, axis=1)
+        Jtg = np.einsum("nki,nk->ni", Jg, g)  # (n, 6)
+        Jtr = np.einsum("nki,nk->ni", Jg, r)
+        gtr = np.sum(g * r, axis=1)
+        H = np.einsum("nki,nkj->ij", Jg[m], Jg[m]) - np.einsum("ni,nj->ij", Jtg[m] / gg[m, None], Jtg[m])
+        rhs = Jtr[m].sum(axis=0) - (Jtg[m] * (gtr[m] / gg[m])[:, None]).sum(axis=0)
+        try:
+            delta = -np.linalg.solve(H, rhs)
+        except np.linalg.LinAlgError:
+            break
+        s = s - (gtr + Jtg @ delta) / gg
+        angle = float(np.linalg.norm(delta[:3]))
+        if angle > 0:
+            R = axis_angle_matrix(delta[:3] / angle, angle) @ R
+        t = t + delta[3:]
+    stderr = float("nan")
+    if H is not None:
+        sigma2 = float(np.sum(r[inliers] ** 2)) / max(3 * int(inliers.sum()) - 6, 1)
+        try:
+            cov = np.linalg.inv(H) * sigma2
+            stderr = float(np.sqrt(max(axis @ cov[:3, :3] @ axis, 0.0)))
+        except np.linalg.LinAlgError:
+            pass
+    return R, t, inliers, stderr
 
 
 def _twist_stderr(P: np.ndarray, Q: np.ndarray, R: np.ndarray, t: np.ndarray, axis: np.ndarray) -> float:
