@@ -2,7 +2,8 @@
 voting rule.
 
 The measured angle fits one rigid motion to the flows of the link's surface (RANSAC over triples, then Kabsch
-on the inliers, re-selected twice) and takes its twist component about the link axis (swing-twist split).
+on the inliers, re-selected twice; for stereo depth a joint refinement that weights the depths, see
+:func:`refine_joint`) and takes its twist component about the link axis (swing-twist split).
 A rigid fit does not depend on where the limb's rotation axis lies: markers sit on the skin, a few
 centimetres off the axis, and that offset does not enter. Its standard error comes from the linearised
 6-DoF problem with the inliers' residual scale.
@@ -79,7 +80,9 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
 
     RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
-    match); Kabsch on its inliers is then refined by re-selecting inliers twice.
+    match); Kabsch on its inliers is then refined by re-selecting inliers twice. With ``config.fit_space``
+    "joint" the result is refined once more by :func:`refine_joint` (``TwistConfig.for_sensor`` resolves
+    "auto"; here anything but "joint" is the 3D fit).
     """
     n = len(start)
     if n < config.min_flows:
