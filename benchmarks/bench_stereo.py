@@ -80,19 +80,33 @@ def speed(repeats: int = 7) -> dict:
                            "speckle_window_size": cfg.speckle_window_size}}
 
 
+MOTIONS = {  # the subject at 1.45 m puts the forearms at 1.1-1.3 m, the issue's 1.2 m
+    "0.6 Hz twist": {"frames": 120, "parametric.twist_hz": 0.6, "parametric.distance_m": 1.45},
+    "1.0 Hz twist": {"frames": 120, "parametric.twist_hz": 1.0, "parametric.distance_m": 1.45},
+    "0.3 Hz twist": {"frames": 120, "parametric.twist_hz": 0.3, "parametric.distance_m": 1.45},
+    "no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0, "parametric.distance_m": 1.45},
+}
+
+
 def synthetic() -> dict:
-    motion = {"frames": 120, "parametric.twist_hz": 0.6, "parametric.distance_m": 1.45}
-    rgbd = recording("stereo-vs-rgbd-rgbd", **motion)
-    stereo = recording("stereo-vs-rgbd-stereo", stereo=True, baseline_m=0.12, **motion)
+    """Each motion rendered as RGB-D and as stereo (B = 0.12 m); markers by ``track`` on the first, twist by
+    ``run`` (each sensor with its own defaults) on all."""
     res = {}
-    for name, path in (("RGB-D", rgbd), ("stereo B=0.12 m", stereo)):
-        config = load_session_config(path / "markers.toml")
-        truth = SynthTruth(path)
-        out_t = OUT / "runs" / f"{path.name}-track"
-        track(open_recording(path, stereo=config.stereo), config, out_t)
-        out_r = OUT / "runs" / f"{path.name}-run"
-        run(open_recording(path, stereo=config.stereo), config, out_r)
-        res[name] = {"markers": score_markers(out_t, truth), "twist": score_twist(out_r, truth)}
+    for k, (motion_name, motion) in enumerate(MOTIONS.items()):
+        suffix = "" if k == 0 else "-" + motion_name.split(" ")[0]
+        rgbd = recording("stereo-vs-rgbd-rgbd" + suffix, **motion)
+        stereo = recording("stereo-vs-rgbd-stereo" + suffix, stereo=True, baseline_m=0.12, **motion)
+        for name, path in (("RGB-D", rgbd), ("stereo B=0.12 m", stereo)):
+            config = load_session_config(path / "markers.toml")
+            truth = SynthTruth(path)
+            entry = res.setdefault(motion_name, {}).setdefault(name, {})
+            if k == 0:
+                out_t = OUT / "runs" / f"{path.name}-track"
+                track(open_recording(path, stereo=config.stereo), config, out_t)
+                entry["markers"] = score_markers(out_t, truth)
+            out_r = OUT / "runs" / f"{path.name}-run"
+            run(open_recording(path, stereo=config.stereo), config, out_r)
+            entry["twist"] = score_twist(out_r, truth)
     return res
 
 
@@ -119,15 +133,22 @@ def main() -> int:
     sp = results["speed"]
     print(f"\ndisparity + points at 640x480: {sp['ms_per_frame']:.1f} ms/frame = {sp['frames_per_second']:.1f} "
           f"frames/s ({sp['includes']}; {sp['parameters']})")
-    rows = []
-    for name, r in results["synthetic"].items():
-        rmse = max(m["rmse_mm"] for m in r["markers"].values())
-        for link, t in r["twist"].items():
-            rows.append((name, f"{rmse:.2f}", link, f"{100 * t['direction_accuracy']:.1f} %", f"{t['rate_rmse_deg']:.2f}",
-                         f"{t['window_error_median_deg']:.1f}"))
+    first = next(iter(results["synthetic"].values()))
     print()
-    print(table(rows, ("synthetic, 1.2 m, 0.6 Hz twist", "worst marker RMSE mm", "link", "direction ok",
-                       "rate RMSE deg/frame", "1-s window error deg")))
+    print(table([(name, f"{max(m['rmse_mm'] for m in r['markers'].values()):.2f}") for name, r in first.items()],
+                ("synthetic, forearms at 1.1-1.3 m", "worst marker RMSE mm (track)")))
+    rows = []
+    for motion_name, by_sensor in results["synthetic"].items():
+        ref = by_sensor["RGB-D"]["twist"]
+        for name, r in by_sensor.items():
+            for link, t in r["twist"].items():
+                ratio = t["rate_rmse_deg"] / ref[link]["rate_rmse_deg"]
+                rows.append((motion_name, name, link, f"{100 * t['direction_accuracy']:.1f} %"
+                             if t["frames_true_rate_ge_1"] else "-", f"{t['rate_rmse_deg']:.2f}",
+                             f"{ratio:.2f}x", f"{t['window_error_median_deg']:.1f}", f"{t['max_abs_twist_deg']:.1f}"))
+    print()
+    print(table(rows, ("motion", "sensor", "link", "direction ok", "rate RMSE deg/frame", "vs RGB-D",
+                       "1-s window error deg", "max |twist| deg")))
     return 0
 
 
