@@ -540,15 +540,20 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
 def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, ok):
     """Sub-pixel disparity at (us, vs) by Lucas-Kanade along the row with a slanted window (the disparity
     varies over it as d + a dx + b dy, a surface plane), so that a window wide enough to average image noise
-    is not biased where the surface is inclined. (A curved, six-term window was tried: no better.) Window pixels whose depth (``depth``, metres) differs from the centre's by more than ``depth_tol`` are left
-    out (another surface). Gauss-Newton, zero-mean. Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
+    is not biased where the surface is inclined. (A curved, six-term window was tried: no better.) Window
+    pixels whose depth (``depth``, metres) differs from the centre's by more than ``depth_tol`` are left out
+    (another surface). Zero-mean; the Jacobian uses the left (template) image's gradient, as the matched right
+    window looks the same, so the 3x3 normal matrix is inverted once per point and each iteration samples the
+    right image once per pixel. Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
     H, W = left.shape[0], left.shape[1]
     n_max = (2 * half + 1) ** 2
-    m = 3
     tl = np.empty(n_max)
-    basis = np.empty((n_max, m))
+    j0 = np.empty(n_max)  # Jacobian columns: -grad, -grad x, -grad y (zero-mean), x and y scaled by half
+    j1 = np.empty(n_max)
+    j2 = np.empty(n_max)
+    px = np.empty(n_max)
+    py = np.empty(n_max)
     sr = np.empty(n_max)
-    g = np.empty(n_max)
     for i in range(len(us)):
         ok[i] = False
         out[i] = np.nan
@@ -561,6 +566,7 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
         zc = depth[ci, cj]
         n = 0
         tm = 0.0
+        gm = 0.0
         for dy in range(-half, half + 1):
             for dx in range(-half, half + 1):
                 ii, jj = ci + dy, cj + dx
@@ -569,60 +575,60 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
                 z = depth[ii, jj]
                 if zc == zc and not (abs(z - zc) <= depth_tol):
                     continue
-                x, y = dx / half, dy / half  # scaled: the normal matrix stays well conditioned
-                basis[n, 0] = 1.0
-                basis[n, 1] = x
-                basis[n, 2] = y
+                px[n] = dx
+                py[n] = dy
                 tl[n] = _bilinear_at(left, u + dx, v + dy)
+                j0[n] = -0.5 * (_bilinear_at(left, u + dx + 1.0, v + dy) - _bilinear_at(left, u + dx - 1.0, v + dy))
                 tm += tl[n]
+                gm += j0[n]
                 n += 1
-        if n < 4 * m:
+        if n < 12:
             continue
         tm /= n
+        gm /= n
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
         for k in range(n):
             tl[k] -= tm
-        p = np.zeros(m)
-        p[0] = d0[i]
-        good = True
+            j0[k] -= gm
+            j1[k] = j0[k] * px[k] / half
+            j2[k] = j0[k] * py[k] / half
+            a00 += j0[k] * j0[k]
+            a01 += j0[k] * j1[k]
+            a02 += j0[k] * j2[k]
+            a11 += j1[k] * j1[k]
+            a12 += j1[k] * j2[k]
+            a22 += j2[k] * j2[k]
+        c00 = a11 * a22 - a12 * a12  # adjugate of the symmetric normal matrix
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        if a00 < 1e-6 or abs(det) < 1e-12 * max(a00 * a11 * a22, 1e-30):
+            continue
+        d, sa, sb = d0[i], 0.0, 0.0  # slopes per half window
         for _ in range(iterations):
             sm = 0.0
-            gm = 0.0
             for k in range(n):
-                dk = 0.0
-                for j in range(m):
-                    dk += p[j] * basis[k, j]
-                x = u + basis[k, 1] * half - dk
-                y = v + basis[k, 2] * half
-                sr[k] = _bilinear_at(right, x, y)
-                g[k] = -0.5 * (_bilinear_at(right, x + 1.0, y) - _bilinear_at(right, x - 1.0, y))
+                x = u + px[k] - (d + (sa * px[k] + sb * py[k]) / half)
+                sr[k] = _bilinear_at(right, x, v + py[k])
                 sm += sr[k]
-                gm += g[k]
             sm /= n
-            gm /= n
-            A = np.zeros((m, m))
-            b = np.zeros(m)
+            b0 = b1 = b2 = 0.0
             for k in range(n):
                 e = tl[k] - (sr[k] - sm)
-                gk = g[k] - gm
-                for j in range(m):
-                    jj = gk * basis[k, j]
-                    b[j] += jj * e
-                    for l in range(j, m):
-                        A[j, l] += jj * gk * basis[k, l]
-            for j in range(m):
-                for l in range(j):
-                    A[j, l] = A[l, j]
-            if A[0, 0] < 1e-6 or abs(np.linalg.det(A)) < 1e-18:
-                good = False
+                b0 += j0[k] * e
+                b1 += j1[k] * e
+                b2 += j2[k] * e
+            s0 = (c00 * b0 + c01 * b1 + c02 * b2) / det
+            s1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
+            s2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
+            d += s0
+            sa += s1
+            sb += s2
+            if abs(s0) < 0.002 and abs(s1) < 0.002 and abs(s2) < 0.002:
                 break
-            step = np.linalg.solve(A, b)
-            small = True
-            for j in range(m):
-                p[j] += step[j]
-                if abs(step[j]) > 0.002:
-                    small = False
-            if small:
-                break
-        if good and abs(p[0] - d0[i]) < 2.0 and abs(p[1]) < 0.5 * half and abs(p[2]) < 0.5 * half:
-            out[i] = p[0]
+        if abs(d - d0[i]) < 2.0 and abs(sa) < 0.5 * half and abs(sb) < 0.5 * half:
+            out[i] = d
             ok[i] = True

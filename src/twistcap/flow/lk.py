@@ -92,7 +92,7 @@ def stereo_lk_reference(left: np.ndarray, right: np.ndarray, depth: np.ndarray, 
     with the limb. Measured on the synthetic stereo forearms: start-depth error median 1.7 mm with a
     fronto-parallel 9x9 window, 1.1-1.2 mm slanted 9x9 to 11x11 (wider windows bend over the limb's
     curvature). Window pixels whose depth differs from the centre's by more than ``depth_tol_m`` are left
-    out. Zero-mean residuals; Gauss-Newton on (d, a, b)."""
+    out. Zero-mean residuals; Gauss-Newton on (d, a, b) with the template's gradient."""
     out = np.full(len(us), np.nan)
     ok = np.zeros(len(us), dtype=bool)
     H, W = left.shape
@@ -115,23 +115,21 @@ def stereo_lk_reference(left: np.ndarray, right: np.ndarray, depth: np.ndarray, 
             continue
         t = _bilinear(L, u + dx, v + dy)
         t = t - t.mean()
-        p = np.array([d, 0.0, 0.0])
-        good = True
+        # Jacobian from the template's gradient (the matched right window looks the same): fixed per point.
+        g = -0.5 * (_bilinear(L, u + dx + 1.0, v + dy) - _bilinear(L, u + dx - 1.0, v + dy))
+        g = g - g.mean()
+        J = np.stack([g, g * dx / half, g * dy / half], axis=1)
+        A = J.T @ J
+        if A[0, 0] < 1e-6 or abs(np.linalg.det(A)) < 1e-12 * max(A[0, 0] * A[1, 1] * A[2, 2], 1e-30):
+            continue
+        Ainv = np.linalg.inv(A)
+        p = np.array([d, 0.0, 0.0])  # disparity, slopes per half window
         for _ in range(iterations):
-            x = u + dx - (p[0] + p[1] * dx + p[2] * dy)
-            s = _bilinear(R, x, v + dy)
-            g = -0.5 * (_bilinear(R, x + 1.0, v + dy) - _bilinear(R, x - 1.0, v + dy))
-            e = t - (s - s.mean())
-            g = g - g.mean()
-            J = np.stack([g, g * dx, g * dy], axis=1)
-            A = J.T @ J
-            if A[0, 0] < 1e-6 or abs(np.linalg.det(A)) < 1e-12:
-                good = False
-                break
-            step = np.linalg.solve(A, J.T @ e)
+            s = _bilinear(R, u + dx - (p[0] + (p[1] * dx + p[2] * dy) / half), v + dy)
+            step = Ainv @ (J.T @ (t - (s - s.mean())))
             p += step
-            if abs(step[0]) < 0.002 and abs(step[1]) * half < 0.002 and abs(step[2]) * half < 0.002:
+            if np.all(np.abs(step) < 0.002):
                 break
-        if good and abs(p[0] - d) < 2.0 and abs(p[1]) < 0.5 and abs(p[2]) < 0.5:
+        if abs(p[0] - d) < 2.0 and abs(p[1]) < 0.5 * half and abs(p[2]) < 0.5 * half:
             out[i], ok[i] = p[0], True
     return out, ok
