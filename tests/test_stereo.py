@@ -161,3 +161,24 @@ def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
     # measured: median 0.07 px (1.6 mm at 1.2 m with B = 0.12 m, f = 525 px) against SGBM's 0.12 px
     assert np.median(err_lk) < 0.09
     assert np.median(err_lk) < 0.75 * np.median(err_sgbm)
+
+
+def test_run_through_stereo_uses_the_joint_fit_and_measures_twist(stereo_recording, tmp_path):
+    """End to end on the synthetic stereo pair: the stereo defaults (joint fit, frame gap 1) are chosen, and
+    they measure the twist better than the RGB-D defaults would on the same stereo depth."""
+    from twistcap.evaluation import score_twist
+    from twistcap.pipeline import run
+
+    truth = SynthTruth(stereo_recording)
+    rmse = {}
+    for name, overrides in (("stereo defaults", {}), ("3d fit", {"twist.fit_space": "3d", "twist.frame_gap": 2})):
+        config = load_session_config(stereo_recording / "markers.toml", **overrides)
+        session = run(open_recording(stereo_recording), config, tmp_path / name)
+        if not overrides:
+            assert session["twist_for_sensor"] == {"sensor": "stereo", "fit_space": "joint", "frame_gap": 1}
+        scores = score_twist(tmp_path / name, truth)
+        assert all(s["estimated_fraction"] > 0.8 for s in scores.values())
+        rmse[name] = [s["rate_rmse_deg"] for s in scores.values()]
+    # measured on these 8 frames: 0.93 / 1.42 deg/frame with the stereo defaults, 2.1 / 4.2 with the 3D fit
+    assert max(rmse["stereo defaults"]) < 1.8 and np.mean(rmse["stereo defaults"]) < 1.4
+    assert np.mean(rmse["stereo defaults"]) < 0.6 * np.mean(rmse["3d fit"])
