@@ -152,13 +152,13 @@ def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
     d_sgbm = fb / z[v.astype(int), u.astype(int)]
     depth = ff.points[..., 2]
     out, ok = np.empty(len(u)), np.zeros(len(u), bool)
-    K.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 5, 0.02, 10, out, ok)
-    ref, ok_ref = stereo_lk_reference(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 5, 0.02)
+    K.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02, 10, out, ok)
+    ref, ok_ref = stereo_lk_reference(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02)
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-5)
     assert ok.mean() > 0.9
     err_lk, err_sgbm = np.abs(out[ok] - d_true[ok]), np.abs(d_sgbm[ok] - d_true[ok])
-    # measured: median 0.07 px (1.6 mm at 1.2 m with B = 0.12 m, f = 525 px) against SGBM's 0.12 px
+    # measured: median 0.06 px (1.4 mm at 1.2 m with B = 0.12 m, f = 525 px) against SGBM's 0.12 px
     assert np.median(err_lk) < 0.09
     assert np.median(err_lk) < 0.75 * np.median(err_sgbm)
 

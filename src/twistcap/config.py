@@ -246,7 +246,7 @@ class FlowConfig:
     coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
     coherence_neighbours: int = 8
     lk_depth_jump_m: float = 0.0  # no Lucas-Kanade where its window spans a larger depth range (0: always)
-    stereo_lk_half_window_px: int = 5  # stereo: slanted-window disparity refinement at the flow ends ...
+    stereo_lk_half_window_px: int = 4  # stereo: slanted-window disparity refinement at the flow ends ...
     stereo_lk_depth_tol_m: float = 0.02  # ... over window pixels within this depth of the centre's
 
     def __post_init__(self) -> None:
