@@ -125,6 +125,15 @@ def _skew_minus(P: np.ndarray) -> np.ndarray:
     return S
 
 
+def _depth_weight(e: np.ndarray, ray: np.ndarray, a: np.ndarray, b: np.ndarray, inliers: np.ndarray) -> float:
+    """sigma_across / sigma_depth from the 3D fit's residuals ``e`` (N, 3): medians of the components across
+    and along the end rays; the along component holds two depth errors (start and end), hence sqrt(2)."""
+    e, ray, a, b = e[inliers], ray[inliers], a[inliers], b[inliers]
+    along = np.median(np.abs(np.sum(e * ray, axis=1)))
+    across = np.median(np.abs(np.concatenate([np.sum(e * a, axis=1), np.sum(e * b, axis=1)])))
+    return float(np.clip(np.sqrt(2.0) * across / max(along, 1e-9), 0.05, 1.0))
+
+
 def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray,
                  axis: np.ndarray, config, iterations: int = 5):
     """Maximum-likelihood rigid motion with each flow's start depth as an unknown (two-view bundle adjustment).
@@ -137,23 +146,21 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     one (3D Kabsch) nor biases the rate low through the lever arms (a PnP step). The per-flow unknowns are
     eliminated in closed form (Schur complement). Returns (R, t, inliers, twist standard error).
     """
-    d = start / np.linalg.norm(start, axis=1, keepdims=True)
-    s = np.linalg.norm(start, axis=1)
+    d = start / np.linalg.norm(start, axis=1, keepdims=True)  # start rays
+    s = np.linalg.norm(start, axis=1)  # distances along them: the per-flow unknowns
     s_meas = s.copy()
     ray = end / np.linalg.norm(end, axis=1, keepdims=True)
     a, b = _across_basis(ray)
     w = float(config.depth_weight)
-    if w < 0:  # from the data: across / along residual scales of the 3D fit (along holds two depth errors)
-        e = (start @ R.T + t - end)[inliers]
-        along = np.median(np.abs(np.sum(e * ray[inliers], axis=1)))
-        across = np.median(np.abs(np.concatenate([np.sum(e * a[inliers], axis=1), np.sum(e * b[inliers], axis=1)])))
-        w = float(np.clip(np.sqrt(2.0) * across / max(along, 1e-9), 0.05, 1.0))
+    if w < 0:
+        w = _depth_weight(start @ R.T + t - end, ray, a, b, inliers)
     B = np.stack([a, b, w * ray], axis=1)  # (N, 3, 3) residual directions of the end
     n = len(start)
     H = None
     for it in range(iterations + 1):
         X = s[:, None] * d
         RX = X @ R.T
+        # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted).
         r = np.concatenate([(w * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
         resid = np.linalg.norm(r, axis=1)
         if it > 0:
@@ -163,6 +170,7 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
                 inliers = new
         if it == iterations:
             break
+        # Jacobians: Jg for (rotation, translation), g for the flow's own s_i; eliminate the s_i (Schur).
         Jg = np.zeros((n, 4, 6))
         Jg[:, 1:, :3] = B @ _skew_minus(RX)
         Jg[:, 1:, 3:] = B
