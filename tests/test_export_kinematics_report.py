@@ -8,7 +8,9 @@ from hypothesis.extra.numpy import arrays
 
 from twistcap import InputError
 from twistcap.cli import main
-from twistcap.export import camera_to_lab, read_c3d, read_csv_wide, read_trc, write_c3d, write_csv_wide, write_trc
+from twistcap.export import (camera_to_lab, read_bvh, read_c3d, read_csv_wide, read_trc, write_c3d, write_csv_wide,
+                             write_trc)
+from twistcap.io.results import read_markers_csv, read_twist_csv
 from twistcap.kinematics import elbow_flexion_deg, fill_gaps, lowpass
 
 NAMES = ["A", "B", "C"]
@@ -82,6 +84,10 @@ def test_elbow_flexion():
     assert np.isnan(elbow_flexion_deg(s, e, np.array([[np.nan, 0.3, 0.0]])))[0]
 
 
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
 def test_cli_export_and_report(marker_recording, tmp_path, capsys):
     out = tmp_path / "res"
     assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
@@ -96,3 +102,111 @@ def test_cli_export_and_report(marker_recording, tmp_path, capsys):
     assert html.count("data:image/png;base64,") == 3 and "R_FOREARM" in html
     assert main(["export", str(tmp_path / "nothing"), "--format", "trc"]) == 2
     assert "markers.csv" in capsys.readouterr().err
+    # BVH: the skeleton from the session's links; its hands turn with the measured twist
+    assert main(["export", str(out), "--format", "bvh", "--fill-gaps", "12"]) == 0
+    bvh = read_bvh(out / "skeleton.bvh")
+    assert bvh["fps"] == pytest.approx(30.0) and {"R_SHOULDER", "R_ELBOW", "R_WRIST", "L_WRIST"} <= set(bvh["names"])
+    _, _, mnames, mdata = read_markers_csv(out / "markers.csv")
+    lab = camera_to_lab(mdata["positions"]) * 100.0
+    elbow, wrist = mnames.index("R_ELBOW"), mnames.index("R_WRIST")
+    seen = np.isfinite(lab[:, [elbow, wrist]]).all(axis=(1, 2))
+    fore = bvh["positions"]["R_WRIST"] - bvh["positions"]["R_ELBOW"]
+    true_dir = lab[:, wrist] - lab[:, elbow]
+    cosine = np.sum(fore * true_dir, axis=1) / np.linalg.norm(fore, axis=1) / np.linalg.norm(true_dir, axis=1)
+    assert np.all(cosine[seen] > np.cos(np.radians(0.1)))  # bone directions are the markers'
+    assert np.median(np.linalg.norm(bvh["positions"]["R_ELBOW"][seen] - lab[seen, elbow], axis=1)) < 1.0  # cm
+    twist = read_twist_csv(out / "twist.csv")["R_FOREARM"]["twist"]
+    hand_y = bvh["rotations"]["R_WRIST"][:, :, 1]  # the hand's roll axis, turning about the forearm
+    roll = np.degrees(np.arctan2(np.sum(np.cross(hand_y[0], hand_y) * _unit(fore), axis=1), hand_y @ hand_y[0]))
+    ok = seen & np.isfinite(twist)
+    assert np.max(np.abs((roll - (twist - twist[0]))[ok][:10])) < 3.0  # while the forearm barely swings
+
+
+def _arm_motion(T=60, seed=0):
+    """Two arms with constant segment lengths, swinging, and forearm hand frames turned by a known twist."""
+    from twistcap.geometry import axis_angle_matrix
+    from twistcap.twist.link import link_frame
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 2.0, T)
+    names = ["L_SHOULDER", "L_ELBOW", "L_WRIST", "R_SHOULDER", "R_ELBOW", "R_WRIST"]
+    x = np.zeros((T, 6, 3))
+    palms, twist = {}, {}
+    for k, side in enumerate((1.0, -1.0)):
+        sh = np.stack([0.18 * side + 0.02 * np.sin(t), -0.2 + 0.01 * t, 1.3 + 0.03 * np.cos(t)], axis=1)
+        up = _unit(np.stack([0.3 * side + 0.2 * np.sin(2 * t + k), np.ones(T), 0.2 * np.cos(t + rng.random())], 1))
+        fore = _unit(np.stack([0.2 * side * np.cos(t), 0.6 + 0.3 * np.sin(3 * t), -0.8 + 0.2 * t], axis=1))
+        el, wr = sh + 0.28 * up, sh + 0.28 * up + 0.25 * fore
+        x[:, 3 * k], x[:, 3 * k + 1], x[:, 3 * k + 2] = sh, el, wr
+        angle = np.radians(60.0 * np.sin(2.0 * t + k))
+        frames = np.stack([axis_angle_matrix(_unit(wr[i] - el[i]), angle[i]) @ link_frame(el[i], wr[i])
+                           for i in range(T)])
+        palms[(names[3 * k + 1], names[3 * k + 2])] = frames
+    return x, names, palms
+
+
+def test_bvh_round_trip_positions_and_hand_roll(tmp_path):
+    from twistcap.export import link_chains, write_bvh
+    from types import SimpleNamespace as L
+
+    x, names, palms = _arm_motion()
+    x[7, 4] = np.nan  # a lost elbow: the frame repeats the last complete pose
+    links = [L(from_="L_SHOULDER", to="L_ELBOW"), L(from_="L_ELBOW", to="L_WRIST"),
+             L(from_="R_SHOULDER", to="R_ELBOW"), L(from_="R_ELBOW", to="R_WRIST")]
+    chains = link_chains(links)
+    assert chains == [["L_SHOULDER", "L_ELBOW", "L_WRIST"], ["R_SHOULDER", "R_ELBOW", "R_WRIST"]]
+    write_bvh(tmp_path / "a.bvh", x, names, 60.0, chains, palms)
+    bvh = read_bvh(tmp_path / "a.bvh")
+    assert bvh["fps"] == pytest.approx(60.0)
+    lab = camera_to_lab(x) * 100.0
+    lab[7] = lab[6]
+    for k, m in enumerate(names):
+        # constant bone lengths here, so forward kinematics lands on the markers (to the file's 4 decimals)
+        assert np.max(np.linalg.norm(bvh["positions"][m] - lab[:, k], axis=1)) < 1e-3, m
+        if not m.endswith("SHOULDER"):
+            parent = names[k - 1]
+            bone = bvh["positions"][m] - bvh["positions"][parent]
+            true = lab[:, k] - lab[:, k - 1]
+            assert np.max(np.degrees(np.arccos(np.clip(np.sum(_unit(bone) * _unit(true), 1), -1, 1)))) < 1e-3
+    # the hand's roll axis is the hand frame's y (lab frame): pronation and supination turn it
+    for (a, b), frames in palms.items():
+        s = -1.0 if a.startswith("L_") else 1.0  # rest pose: first chain along -X
+        R0 = np.diag([s, s, 1.0])
+        hand = np.einsum("tij,jk->tik", bvh["rotations"][b], R0)
+        y_lab = camera_to_lab(frames[:, :, 1])
+        ok = np.arange(len(frames)) != 7
+        assert np.max(np.linalg.norm(hand[ok, :, 1] - y_lab[ok], axis=1)) < 1e-3
+
+
+def test_bvh_reads_in_an_independent_parser(tmp_path):
+    """The file is standard BVH: the ``bvh`` package (python-bvh) finds the same joints, frames and values."""
+    from bvh import Bvh  # a test dependency (pyproject: test extras)
+    from twistcap.export import write_bvh
+
+    x, names, palms = _arm_motion(T=12)
+    write_bvh(tmp_path / "a.bvh", x, names, 60.0, [names[:3], names[3:]], palms)
+    other = Bvh((tmp_path / "a.bvh").read_text())
+    assert other.get_joints_names() == ["Root", *names] and other.nframes == 12
+    assert other.frame_time == pytest.approx(1 / 60.0)
+    assert other.joint_offset("R_ELBOW") == pytest.approx((28.0, 0.0, 0.0), abs=0.01)
+    ours = read_bvh(tmp_path / "a.bvh")
+    from scipy.spatial.transform import Rotation
+
+    angles = np.array(other.frames_joint_channels(names[4], ["Zrotation", "Xrotation", "Yrotation"]), float)
+    parent = ours["rotations"]["R_SHOULDER"]
+    local = np.einsum("tji,tjk->tik", parent, ours["rotations"]["R_ELBOW"])
+    np.testing.assert_allclose(Rotation.from_euler("ZXY", angles, degrees=True).as_matrix(), local, atol=1e-5)
+
+
+def test_bvh_bad_input(tmp_path):
+    from twistcap.export import write_bvh
+
+    x, names, palms = _arm_motion(T=5)
+    with pytest.raises(InputError, match="marker NOPE"):
+        write_bvh(tmp_path / "a.bvh", x, names, 30.0, [["NOPE", "L_ELBOW"]])
+    with pytest.raises(InputError, match="no frame"):
+        write_bvh(tmp_path / "a.bvh", np.full_like(x, np.nan), names, 30.0, [names[:3]])
+    assert not (tmp_path / "a.bvh").exists()
+    (tmp_path / "bad.bvh").write_text("HIERARCHY\nROOT x\n{\n")
+    with pytest.raises(InputError, match="malformed BVH"):
+        read_bvh(tmp_path / "bad.bvh")

@@ -280,12 +280,38 @@ def cmd_export(args) -> int:
         x = fill_gaps(x, max_gap=args.fill_gaps)
     if args.lowpass:
         x = lowpass(x, fps, args.lowpass)
-    out = args.out or args.results / {"c3d": "markers.c3d", "trc": "markers.trc", "csv": "markers_wide.csv"}[args.format]
+    out = args.out or args.results / {"c3d": "markers.c3d", "trc": "markers.trc", "csv": "markers_wide.csv",
+                                      "bvh": "skeleton.bvh"}[args.format]
+    if args.format == "bvh":
+        _export_bvh(args.results, session, out, x, names, fps)
+        print(f"wrote {out}: {x.shape[0]} frames, skeleton from the session's links, twist from palm.csv "
+              f"(lab frame, Y up, cm)")
+        return 0
     {"c3d": write_c3d, "trc": write_trc, "csv": write_csv_wide}[args.format](out, x, names, fps)
     missing = float(np.mean(~np.isfinite(x).all(axis=2)))
     print(f"wrote {out}: {x.shape[0]} frames, {len(names)} markers at {fps:g} Hz "
           f"({100 * missing:.1f} % samples missing{'' if args.format == 'csv' else '; lab frame, Y up, mm'})")
     return 0
+
+
+def _export_bvh(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float) -> None:
+    from types import SimpleNamespace
+
+    from .export import link_chains, write_bvh
+    from .io.results import read_palm_csv
+
+    try:
+        links = [SimpleNamespace(name=l["name"], from_=l["from"], to=l["to"], twist=bool(l.get("twist")))
+                 for l in session.get("config", {}).get("link", [])]
+    except (KeyError, TypeError):
+        raise InputError(f"{results / 'session.json'}: malformed link list") from None
+    if not links:
+        raise InputError(f"{results / 'session.json'}: no links in the session's configuration (bvh needs them)")
+    palms = {}
+    if (results / "palm.csv").exists():
+        by_link = read_palm_csv(results / "palm.csv", len(x))
+        palms = {(l.from_, l.to): by_link[l.name] for l in links if l.name in by_link}
+    write_bvh(out, x, names, fps, link_chains(links), palms)
 
 
 def cmd_report(args) -> int:
@@ -377,14 +403,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--twist-method", choices=["fit", "vote"])
     p.set_defaults(func=cmd_batch)
 
-    p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, with optional gap filling "
-                                "and low-pass filtering.", "twistcap export results --format trc --fill-gaps 10 "
+    p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, or the arms as a BVH "
+                                "skeleton turned by the measured twist; optional gap filling and low-pass filtering.", "twistcap export results --format trc --fill-gaps 10 "
                                                            "--lowpass 6")
     p.add_argument("results", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
-    p.add_argument("--format", choices=["c3d", "trc", "csv"], required=True)
+    p.add_argument("--format", choices=["c3d", "trc", "csv", "bvh"], required=True)
     p.add_argument("--fill-gaps", type=int, default=0, help="fill gaps of up to N frames (cubic spline)")
     p.add_argument("--lowpass", type=float, default=0.0, help="zero-lag Butterworth cut-off in Hz (0: none)")
-    p.add_argument("--out", type=Path, help="output file (default results/markers.c3d, .trc or markers_wide.csv)")
+    p.add_argument("--out", type=Path, help="output file (default results/markers.c3d, .trc, markers_wide.csv or skeleton.bvh)")
     p.set_defaults(func=cmd_export)
 
     p = _command(sub, "report", "Plots of a session and an HTML page (report.html in the results folder).",

@@ -73,6 +73,30 @@ class PalmCsvWriter:
         self.writer.writerow([frame, f"{time_s:.6f}", link, *q, *o])
 
 
+def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
+    """palm.csv -> {link: (frames, 3, 3) hand frames, camera frame; NaN where unknown or absent}."""
+    from scipy.spatial.transform import Rotation
+
+    path = Path(path)
+    out: dict[str, np.ndarray] = {}
+    try:
+        with open(path, newline="") as handle:
+            reader = csv.DictReader(handle)
+            if reader.fieldnames is None or [f for f in PALM_COLUMNS if f not in reader.fieldnames]:
+                raise InputError(f"{path}: not a palm.csv (expected columns {', '.join(PALM_COLUMNS)})")
+            for r in reader:
+                frame = int(r["frame"])
+                R = out.setdefault(r["link"], np.full((frames, 3, 3), np.nan))
+                if r["qw"] and 0 <= frame < frames:
+                    w, x, y, z = (float(r[k]) for k in ("qw", "qx", "qy", "qz"))
+                    R[frame] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except ValueError:
+        raise InputError(f"{path}: malformed palm.csv") from None
+    return out
+
+
 def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """twist.csv -> {link: {"frame", "time_s", "direction", "rate", "twist", "n_flows", "confidence"}} (NaN empty)."""
     path = Path(path)
