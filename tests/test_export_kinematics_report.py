@@ -8,8 +8,8 @@ from hypothesis.extra.numpy import arrays
 
 from twistcap import InputError
 from twistcap.cli import main
-from twistcap.export import (camera_to_lab, read_bvh, read_c3d, read_csv_wide, read_trc, write_c3d, write_csv_wide,
-                             write_trc)
+from twistcap.export import (camera_to_lab, read_bvh, read_c3d, read_csv_wide, read_mot, read_trc, write_c3d,
+                             write_csv_wide, write_trc)
 from twistcap.io.results import read_markers_csv, read_twist_csv
 from twistcap.kinematics import elbow_flexion_deg, fill_gaps, lowpass
 
@@ -120,6 +120,18 @@ def test_cli_export_and_report(marker_recording, tmp_path, capsys):
     roll = np.degrees(np.arctan2(np.sum(np.cross(hand_y[0], hand_y) * _unit(fore), axis=1), hand_y @ hand_y[0]))
     ok = seen & np.isfinite(twist)
     assert np.max(np.abs((roll - (twist - twist[0]))[ok][:10])) < 3.0  # while the forearm barely swings
+    # OpenSim motion file: elbow flexion from the markers, pro_sup = the cumulative twist
+    assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12"]) == 0
+    times, cols, degrees = read_mot(out / "angles.mot")
+    assert degrees and {"elbow_flex_r", "elbow_flex_l", "pro_sup_r", "pro_sup_l"} <= set(cols)
+    frames = np.rint(times * 30.0).astype(int)
+    np.testing.assert_allclose(cols["pro_sup_r"], twist[frames], atol=1e-5)
+    sh = mnames.index("R_SHOULDER")
+    flex = elbow_flexion_deg(mdata["positions"][frames, sh], mdata["positions"][frames, elbow],
+                             mdata["positions"][frames, wrist])
+    ok = np.isfinite(flex)
+    np.testing.assert_allclose(cols["elbow_flex_r"][ok], flex[ok], atol=0.05)  # (gaps filled in the file)
+    assert len(times) >= 0.9 * len(twist)
 
 
 def _arm_motion(T=60, seed=0):
@@ -210,3 +222,22 @@ def test_bvh_bad_input(tmp_path):
     (tmp_path / "bad.bvh").write_text("HIERARCHY\nROOT x\n{\n")
     with pytest.raises(InputError, match="malformed BVH"):
         read_bvh(tmp_path / "bad.bvh")
+
+
+def test_mot_format_and_bad_input(tmp_path):
+    from twistcap.export import write_mot
+
+    t = np.arange(5) / 30.0
+    n = write_mot(tmp_path / "a.mot", t, {"pro_sup_r": np.array([0, 1, np.nan, 3, 4.0]), "elbow_flex_r": np.ones(5)})
+    assert n == 4  # the row with a missing value is left out, not written as NaN
+    text = (tmp_path / "a.mot").read_text()
+    assert text.startswith("a\nversion=1\nnRows=4\nnColumns=3\ninDegrees=yes\nendheader\ntime\tpro_sup_r\t")
+    times, cols, _ = read_mot(tmp_path / "a.mot")
+    np.testing.assert_allclose(times, t[[0, 1, 3, 4]], atol=1e-6)
+    np.testing.assert_allclose(cols["pro_sup_r"], [0, 1, 3, 4])
+    with pytest.raises(InputError, match="no frame with every angle"):
+        write_mot(tmp_path / "b.mot", t, {"x": np.full(5, np.nan)})
+    assert not (tmp_path / "b.mot").exists()
+    (tmp_path / "c.mot").write_text("nothing here\n")
+    with pytest.raises(InputError, match="malformed OpenSim motion file"):
+        read_mot(tmp_path / "c.mot")

@@ -281,11 +281,16 @@ def cmd_export(args) -> int:
     if args.lowpass:
         x = lowpass(x, fps, args.lowpass)
     out = args.out or args.results / {"c3d": "markers.c3d", "trc": "markers.trc", "csv": "markers_wide.csv",
-                                      "bvh": "skeleton.bvh"}[args.format]
+                                      "bvh": "skeleton.bvh", "mot": "angles.mot"}[args.format]
     if args.format == "bvh":
         _export_bvh(args.results, session, out, x, names, fps)
         print(f"wrote {out}: {x.shape[0]} frames, skeleton from the session's links, twist from palm.csv "
               f"(lab frame, Y up, cm)")
+        return 0
+    if args.format == "mot":
+        rows, cols = _export_mot(args.results, session, out, x, names, fps)
+        print(f"wrote {out}: {rows} of {x.shape[0]} frames, {', '.join(cols)} (degrees; pro_sup relative to the "
+              f"first frame)")
         return 0
     {"c3d": write_c3d, "trc": write_trc, "csv": write_csv_wide}[args.format](out, x, names, fps)
     missing = float(np.mean(~np.isfinite(x).all(axis=2)))
@@ -294,11 +299,8 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _export_bvh(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float) -> None:
+def _session_links(results: Path, session: dict) -> list:
     from types import SimpleNamespace
-
-    from .export import link_chains, write_bvh
-    from .io.results import read_palm_csv
 
     try:
         links = [SimpleNamespace(name=l["name"], from_=l["from"], to=l["to"], twist=bool(l.get("twist")))
@@ -306,7 +308,41 @@ def _export_bvh(results: Path, session: dict, out: Path, x: np.ndarray, names: l
     except (KeyError, TypeError):
         raise InputError(f"{results / 'session.json'}: malformed link list") from None
     if not links:
-        raise InputError(f"{results / 'session.json'}: no links in the session's configuration (bvh needs them)")
+        raise InputError(f"{results / 'session.json'}: no links in the session's configuration")
+    return links
+
+
+def _export_mot(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float):
+    """Elbow flexion per chain of three markers, pro_sup per twist link, OpenSim names by side (R_/L_)."""
+    from .export import link_chains, write_mot
+    from .io.results import read_twist_csv
+    from .kinematics import elbow_flexion_deg
+
+    links = _session_links(results, session)
+    side = lambda marker: marker[0].lower() if marker[:2] in ("R_", "L_") else marker.lower()  # noqa: E731
+    columns = {}
+    for chain in link_chains(links):
+        for k in range(len(chain) - 2):
+            a, b, c = (x[:, names.index(m)] if m in names else np.full((len(x), 3), np.nan) for m in chain[k:k + 3])
+            columns[f"elbow_flex_{side(chain[k + 1])}"] = elbow_flexion_deg(a, b, c)
+    if (results / "twist.csv").exists():
+        twist = read_twist_csv(results / "twist.csv")
+        for l in links:
+            if l.twist and l.name in twist:
+                series = np.full(len(x), np.nan)
+                frames = twist[l.name]["frame"].astype(int)
+                inside = (frames >= 0) & (frames < len(x))
+                series[frames[inside]] = twist[l.name]["twist"][inside]
+                columns[f"pro_sup_{side(l.to)}"] = series
+    rows = write_mot(out, np.arange(len(x)) / fps, columns)
+    return rows, list(columns)
+
+
+def _export_bvh(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float) -> None:
+    from .export import link_chains, write_bvh
+    from .io.results import read_palm_csv
+
+    links = _session_links(results, session)
     palms = {}
     if (results / "palm.csv").exists():
         by_link = read_palm_csv(results / "palm.csv", len(x))
@@ -404,13 +440,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_batch)
 
     p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, or the arms as a BVH "
-                                "skeleton turned by the measured twist; optional gap filling and low-pass filtering.", "twistcap export results --format trc --fill-gaps 10 "
+                                "skeleton turned by the measured twist, or an OpenSim .mot of elbow flexion and pronation/"
+                                "supination; optional gap filling and low-pass filtering.", "twistcap export results --format trc --fill-gaps 10 "
                                                            "--lowpass 6")
     p.add_argument("results", type=Path, help="output folder of 'twistcap run' or 'twistcap track'")
-    p.add_argument("--format", choices=["c3d", "trc", "csv", "bvh"], required=True)
+    p.add_argument("--format", choices=["c3d", "trc", "csv", "bvh", "mot"], required=True)
     p.add_argument("--fill-gaps", type=int, default=0, help="fill gaps of up to N frames (cubic spline)")
     p.add_argument("--lowpass", type=float, default=0.0, help="zero-lag Butterworth cut-off in Hz (0: none)")
-    p.add_argument("--out", type=Path, help="output file (default results/markers.c3d, .trc, markers_wide.csv or skeleton.bvh)")
+    p.add_argument("--out", type=Path, help="output file (default results/markers.c3d, .trc, markers_wide.csv, skeleton.bvh or "
+                                                  "angles.mot)")
     p.set_defaults(func=cmd_export)
 
     p = _command(sub, "report", "Plots of a session and an HTML page (report.html in the results folder).",
