@@ -99,7 +99,7 @@ def test_cli_export_and_report(marker_recording, tmp_path, capsys):
     assert (out / "markers_wide.csv").exists() and (out / "markers.csv").read_text().startswith("frame,time_s,marker")
     assert main(["report", str(out), "--truth", str(marker_recording)]) == 0
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 3 and "R_FOREARM" in html
+    assert html.count("data:image/png;base64,") == 4 and "R_FOREARM" in html and "Joint angles" in html
     assert main(["export", str(tmp_path / "nothing"), "--format", "trc"]) == 2
     assert "markers.csv" in capsys.readouterr().err
     # BVH: the skeleton from the session's links; its hands turn with the measured twist

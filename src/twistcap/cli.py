@@ -300,42 +300,19 @@ def cmd_export(args) -> int:
 
 
 def _session_links(results: Path, session: dict) -> list:
-    from types import SimpleNamespace
+    from .io.results import session_links
 
-    try:
-        links = [SimpleNamespace(name=l["name"], from_=l["from"], to=l["to"], twist=bool(l.get("twist")))
-                 for l in session.get("config", {}).get("link", [])]
-    except (KeyError, TypeError):
-        raise InputError(f"{results / 'session.json'}: malformed link list") from None
-    if not links:
-        raise InputError(f"{results / 'session.json'}: no links in the session's configuration")
-    return links
+    return session_links(session, str(results / "session.json"))
 
 
 def _export_mot(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float):
-    """Elbow flexion per chain of three markers, pro_sup per twist link, OpenSim names by side (R_/L_)."""
-    from .export import link_chains, write_mot
+    from .export import write_mot
     from .io.results import read_twist_csv
-    from .kinematics import elbow_flexion_deg
+    from .kinematics import arm_angles
 
-    links = _session_links(results, session)
-    side = lambda marker: marker[0].lower() if marker[:2] in ("R_", "L_") else marker.lower()  # noqa: E731
-    columns = {}
-    for chain in link_chains(links):
-        for k in range(len(chain) - 2):
-            a, b, c = (x[:, names.index(m)] if m in names else np.full((len(x), 3), np.nan) for m in chain[k:k + 3])
-            columns[f"elbow_flex_{side(chain[k + 1])}"] = elbow_flexion_deg(a, b, c)
-    if (results / "twist.csv").exists():
-        twist = read_twist_csv(results / "twist.csv")
-        for l in links:
-            if l.twist and l.name in twist:
-                series = np.full(len(x), np.nan)
-                frames = twist[l.name]["frame"].astype(int)
-                inside = (frames >= 0) & (frames < len(x))
-                series[frames[inside]] = twist[l.name]["twist"][inside]
-                columns[f"pro_sup_{side(l.to)}"] = series
-    rows = write_mot(out, np.arange(len(x)) / fps, columns)
-    return rows, list(columns)
+    twist = read_twist_csv(results / "twist.csv") if (results / "twist.csv").exists() else None
+    columns = arm_angles(x, names, _session_links(results, session), twist)
+    return write_mot(out, np.arange(len(x)) / fps, columns), list(columns)
 
 
 def _export_bvh(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float) -> None:

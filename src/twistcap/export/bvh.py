@@ -21,24 +21,11 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import InputError, ShapeError
 from ..io.atomic import atomic_file
+from ..kinematics import link_chains
 from .formats import _LAB, camera_to_lab
 
 CM = 100.0
 HAND_LENGTH_M = 0.08  # the End Site beyond the last joint (the hand is not tracked)
-
-
-def link_chains(links) -> list[list[str]]:
-    """Marker-name chains from link specs (objects with ``from_`` and ``to``): each chain starts at a marker
-    that no link ends at and follows the links, e.g. [["R_SHOULDER", "R_ELBOW", "R_WRIST"], [...]]."""
-    nxt = {l.from_: l.to for l in links}
-    ends = {l.to for l in links}
-    chains = []
-    for start in [l.from_ for l in links if l.from_ not in ends]:
-        chain = [start]
-        while chain[-1] in nxt and nxt[chain[-1]] not in chain:
-            chain.append(nxt[chain[-1]])
-        chains.append(chain)
-    return chains
 
 
 def _hold_last(x: np.ndarray) -> np.ndarray:

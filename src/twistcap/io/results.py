@@ -73,6 +73,17 @@ class PalmCsvWriter:
         self.writer.writerow([frame, f"{time_s:.6f}", link, *q, *o])
 
 
+def session_links(session: dict, where: str) -> list:
+    """The LinkSpecs of a session.json's configuration (``where`` names the file in errors)."""
+    from .._configload import from_dict
+    from ..config import LinkSpec
+
+    entries = session.get("config", {}).get("link", []) if isinstance(session, dict) else []
+    if not isinstance(entries, list) or not entries:
+        raise InputError(f"{where}: no links in the session's configuration")
+    return [from_dict(LinkSpec, e, f"{where}: link {k}") for k, e in enumerate(entries)]
+
+
 def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
     """palm.csv -> {link: (frames, 3, 3) hand frames, camera frame; NaN where unknown or absent}."""
     from scipy.spatial.transform import Rotation

@@ -44,6 +44,33 @@ def plot_twist(results: Path, truth=None):
     return fig
 
 
+def plot_angles(results: Path, session: dict):
+    """Elbow flexion (from the markers) and pronation/supination (the cumulative twist) per side, and the
+    twist's confidence: the angles a clinician reads, with where to trust them."""
+    import matplotlib.pyplot as plt
+
+    from ..io.results import session_links
+    from ..kinematics import arm_angles
+
+    _, times, names, data = read_markers_csv(results / "markers.csv")
+    twist = read_twist_csv(results / "twist.csv") if (results / "twist.csv").exists() else None
+    angles = arm_angles(data["positions"], names, session_links(session, str(results / "session.json")), twist)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for name, values in angles.items():
+        axes[0 if name.startswith("elbow") else 1].plot(times, values, lw=1, label=name)
+    for link, d in (twist or {}).items():
+        axes[2].plot(d["time_s"], d["confidence"], lw=0.8, label=link)
+    for ax, label in zip(axes, ("elbow flexion (deg)", "pronation/supination (deg,\nrelative to frame 0)",
+                                "twist confidence")):
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=7, ncol=4)
+    axes[2].set_ylim(0, 1)
+    axes[2].set_xlabel("time (s)")
+    return fig
+
+
 def plot_markers(results: Path):
     import matplotlib.pyplot as plt
 
@@ -135,6 +162,8 @@ def write_report(results: str | Path, *, truth: str | Path | None = None) -> Pat
     figures = [("Markers", plot_markers(results))]
     if (results / "twist.csv").exists():
         figures.insert(0, ("Twist", plot_twist(results, truth_obj)))
+        if session.get("config", {}).get("link"):
+            figures.insert(1, ("Joint angles", plot_angles(results, session)))
         figures.append(("Pose, links and palm", plot_pose(results)))
     for title, fig in figures:
         parts.append(f"<h2>{title}</h2><img src='data:image/png;base64,{_figure_png(fig)}'>")
