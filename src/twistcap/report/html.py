@@ -162,9 +162,9 @@ def write_report(results: str | Path, *, truth: str | Path | None = None) -> Pat
     figures = [("Markers", plot_markers(results))]
     if (results / "twist.csv").exists():
         figures.insert(0, ("Twist", plot_twist(results, truth_obj)))
-        if session.get("config", {}).get("link"):
-            figures.insert(1, ("Joint angles", plot_angles(results, session)))
         figures.append(("Pose, links and palm", plot_pose(results)))
+    if session.get("config", {}).get("link"):  # track outputs too: elbow flexion needs only the markers
+        figures.insert(1 if (results / "twist.csv").exists() else 0, ("Joint angles", plot_angles(results, session)))
     for title, fig in figures:
         parts.append(f"<h2>{title}</h2><img src='data:image/png;base64,{_figure_png(fig)}'>")
     html = ("<!doctype html><meta charset='utf-8'><title>twistcap report</title><style>body{font-family:sans-serif;"
