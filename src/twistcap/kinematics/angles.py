@@ -54,7 +54,7 @@ def arm_angles(positions: np.ndarray, names: list[str], links, twist: dict | Non
                        for m in chain[k:k + 3])
             out[f"elbow_flex_{_side(chain[k + 1])}"] = elbow_flexion_deg(a, b, c)
     for l in links:
-        if getattr(l, "twist", False) and twist and l.name in twist:
+        if l.twist and twist and l.name in twist:
             series = np.full(T, np.nan)
             frames = twist[l.name]["frame"].astype(int)
             inside = (frames >= 0) & (frames < T)

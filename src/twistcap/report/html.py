@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.atomic import atomic_file
-from ..io.results import read_markers_csv, read_twist_csv
+from ..io.results import read_markers_csv, read_palm_csv, read_twist_csv
 
 
 def _figure_png(fig) -> str:
@@ -87,12 +87,11 @@ def plot_markers(results: Path):
     return fig
 
 
-def plot_pose(results: Path, frame_position: int | None = None):
+def plot_pose(results: Path, session: dict, frame_position: int | None = None):
     """3D view of one frame: markers, links and the palm frames (a cuboid turned with the twist)."""
     import matplotlib.pyplot as plt
 
     frames, _, names, data = read_markers_csv(results / "markers.csv")
-    session = json.loads((results / "session.json").read_text())
     pos = data["positions"]
     i = frame_position if frame_position is not None else int(np.argmax(np.isfinite(pos).all(axis=(1, 2)))
                                                                if np.isfinite(pos).all(axis=(1, 2)).any() else 0)
@@ -106,17 +105,13 @@ def plot_pose(results: Path, frame_position: int | None = None):
     for link in session["config"].get("link", []):
         a, b = names.index(link["from"]), names.index(link["to"])
         ax.plot([p[a, 0], p[b, 0]], [p[a, 2], p[b, 2]], [-p[a, 1], -p[b, 1]], "k-", lw=2)
-    palm = results / "palm.csv"
-    if palm.exists():
-        import csv
-
-        from scipy.spatial.transform import Rotation
-
-        for row in csv.DictReader(open(palm)):
-            if int(row["frame"]) != int(frames[i]) or not row["qw"]:
+    if (results / "palm.csv").exists():
+        palms = read_palm_csv(results / "palm.csv", int(frames[i]) + 1)
+        for link in session["config"].get("link", []):
+            R = palms.get(link["name"], np.full((1, 3, 3), np.nan))[-1]
+            o = p[names.index(link["to"])]  # palm.csv's origin: the link's `to` marker
+            if not (np.isfinite(R).all() and np.isfinite(o).all()):
                 continue
-            R = Rotation.from_quat([float(row[k]) for k in ("qx", "qy", "qz", "qw")]).as_matrix()
-            o = np.array([float(row[k]) for k in ("x_m", "y_m", "z_m")])
             half = np.array([0.09, 0.045, 0.015])
             corners = np.array([[sx, sy, sz] for sx in (0, 2) for sy in (-1, 1) for sz in (-1, 1)]) * half
             c = corners @ R.T + o
@@ -162,7 +157,7 @@ def write_report(results: str | Path, *, truth: str | Path | None = None) -> Pat
     figures = [("Markers", plot_markers(results))]
     if (results / "twist.csv").exists():
         figures.insert(0, ("Twist", plot_twist(results, truth_obj)))
-        figures.append(("Pose, links and palm", plot_pose(results)))
+        figures.append(("Pose, links and palm", plot_pose(results, session)))
     if session.get("config", {}).get("link"):  # track outputs too: elbow flexion needs only the markers
         figures.insert(1 if (results / "twist.csv").exists() else 0, ("Joint angles", plot_angles(results, session)))
     for title, fig in figures:
