@@ -130,8 +130,8 @@ def test_stereo_recording_bad_input(stereo_recording, tmp_path):
 
 
 def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
-    """The flow-end depth refinement: sub-pixel disparity on the forearms, kernel equal to its NumPy twin, and
-    better than SGBM's own disparity at the same points."""
+    """The flow-end depth refinement: sub-pixel disparity on the forearms, kernel equal to its NumPy twin,
+    better than SGBM's own disparity at the same points, and a variance that says which points are worse."""
     from twistcap.flow import _kernels as K
     from twistcap.flow import prepare_frame
     from twistcap.flow.lk import stereo_lk_reference
@@ -151,16 +151,20 @@ def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
     d_true = fb / truth.depth(2)[v.astype(int), u.astype(int)]
     d_sgbm = fb / z[v.astype(int), u.astype(int)]
     depth = ff.points[..., 2]
-    out, ok = np.empty(len(u)), np.zeros(len(u), bool)
-    K.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02, 10, out, ok)
-    ref, ok_ref = stereo_lk_reference(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02)
+    out, ok, var = np.empty(len(u)), np.zeros(len(u), bool), np.empty(len(u))
+    K.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02, 10, out, ok, var)
+    ref, ok_ref, var_ref = stereo_lk_reference(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02)
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-5)
+    np.testing.assert_allclose(var[ok], var_ref[ok], rtol=1e-3)
     assert ok.mean() > 0.9
     err_lk, err_sgbm = np.abs(out[ok] - d_true[ok]), np.abs(d_sgbm[ok] - d_true[ok])
     # measured: median 0.06 px (1.4 mm at 1.2 m with B = 0.12 m, f = 525 px) against SGBM's 0.12 px
     assert np.median(err_lk) < 0.09
     assert np.median(err_lk) < 0.75 * np.median(err_sgbm)
+    # The points the variance calls worse are worse (measured: median error 2.8x that of the better half).
+    worse = var[ok] > np.median(var[ok])
+    assert np.median(err_lk[worse]) > 1.5 * np.median(err_lk[~worse])
 
 
 def test_run_through_stereo_uses_the_joint_fit_and_measures_twist(stereo_recording, tmp_path):

@@ -121,6 +121,32 @@ def test_joint_fit_beats_the_3d_fit_when_depth_is_the_noisy_part(rng):
     assert abs(np.mean(signed)) < 0.1  # no scale bias
 
 
+def test_joint_fit_uses_each_depths_own_precision(rng):
+    """Depths as a stereo matcher gives them: each with its own precision (0.3-5 mm). Given those standard
+    deviations the joint fit weights each depth by them and is more precise than with one weight for all,
+    without a bias."""
+    pts, _, axis_pt = limb_surface(n=250, seed=4)
+    x = np.array([1.0, 0.0, 0.0])
+    joint = TwistConfig(fit_space="joint")
+    errors = {"one weight": [], "own sigma": []}
+    for trial in range(20):
+        theta = 6.0 if trial % 2 else -6.0
+        R = axis_angle_matrix(x, np.radians(theta))
+        end = (pts - axis_pt) @ R.T + axis_pt + [0.002, -0.001, 0.003]
+        end = end + np.cross(normalize(end), rng.normal(0, 0.0002, end.shape))
+        s_start, s_end = np.exp(rng.uniform(np.log(3e-4), np.log(5e-3), (2, len(pts))))
+        start = pts * (1.0 + rng.normal(0.0, s_start) / np.linalg.norm(pts, axis=1))[:, None]
+        end = end * (1.0 + rng.normal(0.0, s_end) / np.linalg.norm(end, axis=1))[:, None]
+        errors["one weight"].append(np.degrees(fit_twist(start, end, x, joint).rate_rad) - theta)
+        errors["own sigma"].append(np.degrees(fit_twist(start, end, x, joint, start_sigma=s_start,
+                                                        end_sigma=s_end).rate_rad) - theta)
+    rmse = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    signed = np.array(errors["own sigma"]) * np.sign([(-1) ** (t + 1) for t in range(20)])
+    # measured: 0.090 against 0.133 deg
+    assert rmse["own sigma"] < 0.8 * rmse["one weight"]
+    assert abs(np.mean(signed)) < 0.1
+
+
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
     assert (auto.for_sensor(False).fit_space, auto.for_sensor(False).frame_gap) == ("3d", 2)

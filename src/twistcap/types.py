@@ -124,6 +124,9 @@ class Flow3D:
         True where the match passed every check.
     start_px, end_px : (M, 2) float
         Image positions (u, v) of start (frame a) and end (frame b).
+    start_sigma_m, end_sigma_m : (M,) float
+        Standard deviation of each start's and end's depth where the flow stage measured it (stereo Lucas-
+        Kanade), NaN where it did not.
     """
 
     start: np.ndarray
@@ -132,6 +135,8 @@ class Flow3D:
     valid: np.ndarray
     start_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     end_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    start_sigma_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    end_sigma_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __len__(self) -> int:
         return int(self.start.shape[0])
@@ -144,6 +149,8 @@ class Flow3D:
     def accepted(self) -> "Flow3D":
         """Only the valid rows."""
         v = self.valid
-        return Flow3D(self.start[v], self.end[v], self.score[v], self.valid[v],
-                      self.start_px[v] if len(self.start_px) else self.start_px,
-                      self.end_px[v] if len(self.end_px) else self.end_px)
+        def rows(a: np.ndarray) -> np.ndarray:
+            return a[v] if len(a) else a
+
+        return Flow3D(self.start[v], self.end[v], self.score[v], self.valid[v], rows(self.start_px),
+                      rows(self.end_px), rows(self.start_sigma_m), rows(self.end_sigma_m))

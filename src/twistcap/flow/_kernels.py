@@ -451,6 +451,42 @@ def _bilinear_at(img, x, y):
 
 
 @njit(cache=True, fastmath=_FAST)
+def _keys(t):
+    """Keys' cubic convolution kernel (a = -0.5) at |t| <= 2."""
+    t = abs(t)
+    if t < 1.0:
+        return (1.5 * t - 2.5) * t * t + 1.0
+    if t < 2.0:
+        return ((-0.5 * t + 2.5) * t - 4.0) * t + 2.0
+    return 0.0
+
+
+@njit(cache=True, fastmath=_FAST)
+def _cubic_at(img, x, y):
+    """Bicubic (Keys) sample: unlike bilinear, it does not blur by an amount that depends on the fractional
+    position, so a sub-pixel window and a whole-pixel one see the same image."""
+    H, W = img.shape[0], img.shape[1]
+    if x < 1.0:
+        x = 1.0
+    elif x > W - 2.001:
+        x = W - 2.001
+    if y < 1.0:
+        y = 1.0
+    elif y > H - 2.001:
+        y = H - 2.001
+    x0, y0 = int(x), int(y)
+    fx, fy = x - x0, y - y0
+    acc = 0.0
+    for m in range(-1, 3):
+        wy = _keys(fy - m)
+        row = 0.0
+        for n in range(-1, 3):
+            row += img[y0 + m, x0 + n] * _keys(fx - n)
+        acc += wy * row
+    return acc
+
+
+@njit(cache=True, fastmath=_FAST)
 def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok):
     """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``)."""
     H, W = T.shape[0], T.shape[1]
@@ -537,7 +573,12 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
 
 
 @njit(cache=True, fastmath=_FAST)
-def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, ok):
+def _sample(img, x, y):
+    return _cubic_at(img, x, y)
+
+
+@njit(cache=True, fastmath=_FAST)
+def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, ok, var):
     """Sub-pixel disparity at (us, vs) by Lucas-Kanade along the row with a slanted window (the disparity
     varies over it as d + a dx + b dy, a surface plane), so that a window wide enough to average image noise
     is not biased where the surface is inclined. (A curved, six-term window was tried: no better.) Window
@@ -557,6 +598,7 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
     for i in range(len(us)):
         ok[i] = False
         out[i] = np.nan
+        var[i] = np.nan
         if not d0[i] == d0[i]:
             continue
         u, v = us[i], vs[i]
@@ -577,8 +619,8 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
                     continue
                 px[n] = dx
                 py[n] = dy
-                tl[n] = _bilinear_at(left, u + dx, v + dy)
-                j0[n] = -0.5 * (_bilinear_at(left, u + dx + 1.0, v + dy) - _bilinear_at(left, u + dx - 1.0, v + dy))
+                tl[n] = _sample(left, u + dx, v + dy)
+                j0[n] = -0.5 * (_sample(left, u + dx + 1.0, v + dy) - _sample(left, u + dx - 1.0, v + dy))
                 tm += tl[n]
                 gm += j0[n]
                 n += 1
@@ -608,16 +650,19 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
         if a00 < 1e-6 or abs(det) < 1e-12 * max(a00 * a11 * a22, 1e-30):
             continue
         d, sa, sb = d0[i], 0.0, 0.0  # slopes per half window
+        ee = 0.0
         for _ in range(iterations):
             sm = 0.0
             for k in range(n):
                 x = u + px[k] - (d + (sa * px[k] + sb * py[k]) / half)
-                sr[k] = _bilinear_at(right, x, v + py[k])
+                sr[k] = _sample(right, x, v + py[k])
                 sm += sr[k]
             sm /= n
             b0 = b1 = b2 = 0.0
+            ee = 0.0
             for k in range(n):
                 e = tl[k] - (sr[k] - sm)
+                ee += e * e
                 b0 += j0[k] * e
                 b1 += j1[k] * e
                 b2 += j2[k] * e
@@ -632,3 +677,4 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
         if abs(d - d0[i]) < 2.0 and abs(sa) < 0.5 * half and abs(sb) < 0.5 * half:
             out[i] = d
             ok[i] = True
+            var[i] = ee / max(n - 4, 1) * c00 / det  # residual variance x (J^T J)^-1 [d, d]

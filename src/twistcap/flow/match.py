@@ -128,35 +128,42 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         K.fit_planes(ff_b.points, ff_b.fx, near[:, 0], near[:, 1], hc.radius_m, hc.min_points, planes)
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
         end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
+    start_sigma = end_sigma = np.full(M, np.nan)  # depth standard deviations: known on stereo frames
     if ff_a.stereo_q is not None and ff_b.stereo_q is not None:
         h, tol = config.stereo_lk_half_window_px, config.stereo_lk_depth_tol_m
-        start = stereo_refined(ff_a, pixels.astype(np.float64), start, h, tol)
-        end = stereo_refined(ff_b, end_uv, end, h, tol)
+        start, start_sigma = stereo_refined(ff_a, pixels.astype(np.float64), start, h, tol)
+        end, end_sigma = stereo_refined(ff_b, end_uv, end, h, tol)
     valid &= np.isfinite(end).all(axis=1) & np.isfinite(start).all(axis=1)
     if config.coherence_px > 0:
         valid &= coherent(start, end_uv - pixels, valid, config.coherence_px, config.coherence_neighbours)
-    return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv)
+    return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv, start_sigma, end_sigma)
 
 
-def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int, depth_tol_m: float) -> np.ndarray:
+def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int, depth_tol_m: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Stereo frames: re-measure the depth of (M, 3) ``points`` seen at ``uv`` by sub-pixel Lucas-Kanade
     along the rectified rows (slanted window, :func:`twistcap.flow.lk.stereo_lk_reference`), starting from
-    the disparity the points imply."""
+    the disparity the points imply. Returns the points and each one's depth standard deviation (metres,
+    from the window's residual and its Gauss-Newton normal matrix; NaN where not refined)."""
     Q = ff.stereo_q
     fb = Q[2, 3] / Q[3, 2]  # f * B (Q[3, 2] = -1 / Tx, Q[2, 3] = f; Tx < 0 for OpenCV's right camera)
     out = points.copy()
+    sigma = np.full(len(points), np.nan)
     sel = np.nonzero(np.isfinite(points).all(axis=1) & np.isfinite(uv).all(axis=1))[0]
     if not len(sel):
-        return out
+        return out, sigma
     d0 = np.abs(fb) / points[sel, 2]
     d = np.empty(len(sel))
+    var = np.empty(len(sel))
     ok = np.zeros(len(sel), dtype=np.bool_)
     K.stereo_lk(ff.lightness_f32, ff.right_lightness, ff.points[..., 2], uv[sel, 0].astype(np.float64),
-                uv[sel, 1].astype(np.float64), d0, half, depth_tol_m, 10, d, ok)
+                uv[sel, 1].astype(np.float64), d0, half, depth_tol_m, 10, d, ok, var)
     homog = np.stack([uv[sel, 0], uv[sel, 1], d, np.ones(len(sel))], axis=1) @ Q.T
     refined = homog[:, :3] / homog[:, 3:]
     out[sel[ok]] = refined[ok]
-    return out
+    # z = fB / d, so sigma_z = z^2 / |fB| * sigma_d.
+    sigma[sel[ok]] = refined[ok, 2] ** 2 / abs(fb) * np.sqrt(var[ok])
+    return out, sigma
 
 
 def coherent(start: np.ndarray, motion_px: np.ndarray, valid: np.ndarray, tolerance_px: float, k: int) -> np.ndarray:

@@ -76,13 +76,15 @@ def ransac_inliers(start: np.ndarray, end: np.ndarray, threshold: float, iterati
     return np.linalg.norm(start @ R[best].T + t[best] - end, axis=1) <= threshold
 
 
-def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None) -> TwistFit:
+def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None, *,
+              start_sigma: np.ndarray | None = None, end_sigma: np.ndarray | None = None) -> TwistFit:
     """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
 
     RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
     match); Kabsch on its inliers is then refined by re-selecting inliers twice. With ``config.fit_space``
     "joint" the result is refined once more by :func:`refine_joint` (``TwistConfig.for_sensor`` resolves
-    "auto"; here anything but "joint" is the 3D fit).
+    "auto"; here anything but "joint" is the 3D fit). ``start_sigma`` / ``end_sigma`` (N,), the depth
+    standard deviations the flow stage measured (stereo; NaN where unknown), weight the joint fit's depths.
     """
     n = len(start)
     if n < config.min_flows:
@@ -103,7 +105,8 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
         inliers = new
     R, t = kabsch(start[inliers], end[inliers])
     if config.fit_space == "joint":
-        R, t, inliers, stderr = refine_joint(start, end, R, t, inliers, axis, config)
+        R, t, inliers, stderr = refine_joint(start, end, R, t, inliers, axis, config, start_sigma=start_sigma,
+                                             end_sigma=end_sigma)
     else:
         stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
     rate = swing_twist_angle(R, axis)
@@ -134,8 +137,17 @@ def _depth_weight(e: np.ndarray, ray: np.ndarray, a: np.ndarray, b: np.ndarray, 
     return float(np.clip(np.sqrt(2.0) * across / max(along, 1e-9), 0.05, 1.0))
 
 
+def _relative_precision(sigma: np.ndarray | None, n: int) -> np.ndarray:
+    """median(sigma) / sigma per flow, clipped to [1/4, 4]; 1 where sigma is unknown."""
+    if sigma is None or not np.isfinite(sigma).any():
+        return np.ones(n)
+    rel = np.nanmedian(sigma) / sigma
+    return np.where(np.isfinite(rel), np.clip(rel, 0.25, 4.0), 1.0)
+
+
 def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray,
-                 axis: np.ndarray, config, iterations: int = 5):
+                 axis: np.ndarray, config, iterations: int = 5, *, start_sigma: np.ndarray | None = None,
+                 end_sigma: np.ndarray | None = None):
     """Maximum-likelihood rigid motion with each flow's start depth as an unknown (two-view bundle adjustment).
 
     The start pixel's viewing ray is exact (it is where the invisible marker was sampled); its depth and the
@@ -144,7 +156,10 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     position across its ray and the end's depth along it, depths weighted by w = sigma_across / sigma_depth.
     Unlike a fit that takes the start points as exact, the depth noise then neither enters the motion one to
     one (3D Kabsch) nor biases the rate low through the lever arms (a PnP step). The per-flow unknowns are
-    eliminated in closed form (Schur complement). Returns (R, t, inliers, twist standard error).
+    eliminated in closed form (Schur complement). Where the flow stage measured each depth's standard deviation
+    (``start_sigma``, ``end_sigma``), a depth's weight is w times median(sigma) / sigma: w keeps the scale the
+    residuals show, the ratio says which depths are better than others. Returns (R, t, inliers, twist standard
+    error).
     """
     d = start / np.linalg.norm(start, axis=1, keepdims=True)  # start rays
     s = np.linalg.norm(start, axis=1)  # distances along them: the per-flow unknowns
@@ -154,14 +169,16 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     w = float(config.depth_weight)
     if w < 0:
         w = _depth_weight(start @ R.T + t - end, ray, a, b, inliers)
-    B = np.stack([a, b, w * ray], axis=1)  # (N, 3, 3) residual directions of the end
     n = len(start)
+    ws = w * _relative_precision(start_sigma, n)  # per-flow depth weights
+    we = w * _relative_precision(end_sigma, n)
+    B = np.stack([a, b, we[:, None] * ray], axis=1)  # (N, 3, 3) residual directions of the end
     H = None
     for it in range(iterations + 1):
         X = s[:, None] * d
         RX = X @ R.T
         # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted).
-        r = np.concatenate([(w * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
+        r = np.concatenate([(ws * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
         resid = np.linalg.norm(r, axis=1)
         if it > 0:
             scale = 1.4826 * float(np.median(resid[inliers]))
@@ -175,7 +192,7 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
         Jg[:, 1:, :3] = B @ _skew_minus(RX)
         Jg[:, 1:, 3:] = B
         g = np.zeros((n, 4))
-        g[:, 0] = w
+        g[:, 0] = ws
         g[:, 1:] = np.einsum("nij,nj->ni", B, d @ R.T)
         m = inliers
         gg = np.sum(g * g, axis=1)

@@ -44,6 +44,13 @@ class TwistEstimate:
     flow: Flow3D | None = None
 
 
+def _depth_sigmas(flow: Flow3D) -> dict:
+    """The valid flows' depth standard deviations for fit_twist (none when the flow stage measured none)."""
+    if not len(flow.start_sigma_m):
+        return {}
+    return {"start_sigma": flow.start_sigma_m[flow.valid], "end_sigma": flow.end_sigma_m[flow.valid]}
+
+
 class LinkTwist:
     def __init__(self, link: LinkSpec, session: SessionConfig, camera: CameraModel, *, stereo: bool = False) -> None:
         self.link = link
@@ -120,7 +127,7 @@ class LinkTwist:
             rate, stderr, n_used, conf = self._vote(flow, T, ends_prev)
             measured = rate
         else:
-            fit = fit_twist(flow.start[v], flow.end[v], axis, c)
+            fit = fit_twist(flow.start[v], flow.end[v], axis, c, **_depth_sigmas(flow))
             measured, stderr, n_used = fit.rate_rad, fit.stderr_rad * STDERR_INFLATION, fit.n_flows
             rate = self._smooth(measured, stderr)
             if c.frame_gap > 1 and np.isfinite(rate):
@@ -175,7 +182,7 @@ class LinkTwist:
         # Every other marker is enough here: the k-frame motion is k times larger than the noise it fights.
         flow, _, mask = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k, stride=2)
         axis = surface_axis(ff_k.points, mask, normalize(ends_k[1] - ends_k[0]))
-        fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], axis, self.config)
+        fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], axis, self.config, **_depth_sigmas(flow))
         if not np.isfinite(fit.rate_rad):
             return rate
         via_gap = twist_k + fit.rate_rad
