@@ -462,28 +462,26 @@ def _keys(t):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _cubic_at(img, x, y):
-    """Bicubic (Keys) sample: unlike bilinear, it does not blur by an amount that depends on the fractional
-    position, so a sub-pixel window and a whole-pixel one see the same image."""
+def _cubic_row_at(img, x, y):
+    """Cubic (Keys) along the row, linear across rows. Bilinear interpolation blurs by an amount that depends
+    on the fractional position, so a window at a sub-pixel x sees a softer image than one on whole pixels;
+    along the rows that turns up as disparity. Across the rows both stereo images are sampled at the same
+    fractional y, so linear is enough there (and half the cost)."""
     H, W = img.shape[0], img.shape[1]
     if x < 1.0:
         x = 1.0
     elif x > W - 2.001:
         x = W - 2.001
-    if y < 1.0:
-        y = 1.0
-    elif y > H - 2.001:
-        y = H - 2.001
+    if y < 0.0:
+        y = 0.0
+    elif y > H - 1.001:
+        y = H - 1.001
     x0, y0 = int(x), int(y)
     fx, fy = x - x0, y - y0
-    acc = 0.0
-    for m in range(-1, 3):
-        wy = _keys(fy - m)
-        row = 0.0
-        for n in range(-1, 3):
-            row += img[y0 + m, x0 + n] * _keys(fx - n)
-        acc += wy * row
-    return acc
+    w0, w1, w2, w3 = _keys(fx + 1.0), _keys(fx), _keys(1.0 - fx), _keys(2.0 - fx)
+    r0 = img[y0, x0 - 1] * w0 + img[y0, x0] * w1 + img[y0, x0 + 1] * w2 + img[y0, x0 + 2] * w3
+    r1 = img[y0 + 1, x0 - 1] * w0 + img[y0 + 1, x0] * w1 + img[y0 + 1, x0 + 1] * w2 + img[y0 + 1, x0 + 2] * w3
+    return r0 * (1.0 - fy) + r1 * fy
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -574,7 +572,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
 
 @njit(cache=True, fastmath=_FAST)
 def _sample(img, x, y):
-    return _cubic_at(img, x, y)
+    return _cubic_row_at(img, x, y)
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -585,7 +583,8 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
     pixels whose depth (``depth``, metres) differs from the centre's by more than ``depth_tol`` are left out
     (another surface). Zero-mean; the Jacobian uses the left (template) image's gradient, as the matched right
     window looks the same, so the 3x3 normal matrix is inverted once per point and each iteration samples the
-    right image once per pixel. Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
+    right image once per pixel; samples are cubic along the rows (:func:`_cubic_row_at`). ``var`` receives each
+    disparity's variance (px^2). Twin of :func:`twistcap.flow.lk.stereo_lk_reference`."""
     H, W = left.shape[0], left.shape[1]
     n_max = (2 * half + 1) ** 2
     tl = np.empty(n_max)

@@ -38,21 +38,20 @@ def _keys(t: np.ndarray) -> np.ndarray:
     return np.where(t < 1, (1.5 * t - 2.5) * t * t + 1, np.where(t < 2, ((-0.5 * t + 2.5) * t - 4) * t + 2, 0.0))
 
 
-def _bicubic(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bicubic (Keys) samples. Bilinear interpolation blurs by an amount that depends on the fractional
-    position, so a window at a sub-pixel position sees a softer image than one at whole pixels; with stereo
-    depths measured at both (flow starts on the pixel grid, ends between pixels) that difference turns up as
-    motion. Measured on the synthetic stereo forearms: rate RMSE 0.74/1.35 -> 0.69/1.23 deg/frame at 1 Hz."""
+def _cubic_row(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Cubic (Keys) along the rows, linear across them. Bilinear interpolation blurs by an amount that depends
+    on the fractional position, so a window at a sub-pixel x sees a softer image than one on whole pixels;
+    with stereo depths measured at both (flow starts on the pixel grid, ends between pixels) that difference
+    turns up as disparity, and as motion. Across the rows both images are sampled at the same fractional y,
+    so linear is enough there. Measured on the synthetic stereo forearms at 1 Hz: rate RMSE 0.74/1.35 ->
+    0.71/1.23 deg/frame (full bicubic 0.69/1.23 at 1.5x the cost)."""
     H, W = img.shape
     x = np.clip(x, 1, W - 2.001)
-    y = np.clip(y, 1, H - 2.001)
+    y = np.clip(y, 0, H - 1.001)
     x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
     fx, fy = x - x0, y - y0
-    out = np.zeros(np.shape(x))
-    for m in range(-1, 3):
-        row = sum(img[y0 + m, x0 + n] * _keys(fx - n) for n in range(-1, 3))
-        out += _keys(fy - m) * row
-    return out
+    rows = [sum(img[y0 + m, x0 + n] * _keys(fx - n) for n in range(-1, 3)) for m in (0, 1)]
+    return rows[0] * (1 - fy) + rows[1] * fy
 
 
 def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.ndarray, starts: np.ndarray,
@@ -137,10 +136,10 @@ def stereo_lk_reference(left: np.ndarray, right: np.ndarray, depth: np.ndarray, 
             dx, dy = dx[same], dy[same]
         if len(dx) < 12:
             continue
-        t = _bicubic(L, u + dx, v + dy)
+        t = _cubic_row(L, u + dx, v + dy)
         t = t - t.mean()
         # Jacobian from the template's gradient (the matched right window looks the same): fixed per point.
-        g = -0.5 * (_bicubic(L, u + dx + 1.0, v + dy) - _bicubic(L, u + dx - 1.0, v + dy))
+        g = -0.5 * (_cubic_row(L, u + dx + 1.0, v + dy) - _cubic_row(L, u + dx - 1.0, v + dy))
         g = g - g.mean()
         J = np.stack([g, g * dx / half, g * dy / half], axis=1)
         A = J.T @ J
@@ -149,7 +148,7 @@ def stereo_lk_reference(left: np.ndarray, right: np.ndarray, depth: np.ndarray, 
         Ainv = np.linalg.inv(A)
         p = np.array([d, 0.0, 0.0])  # disparity, slopes per half window
         for _ in range(iterations):
-            s = _bicubic(R, u + dx - (p[0] + (p[1] * dx + p[2] * dy) / half), v + dy)
+            s = _cubic_row(R, u + dx - (p[0] + (p[1] * dx + p[2] * dy) / half), v + dy)
             e = t - (s - s.mean())
             step = Ainv @ (J.T @ e)
             p += step
