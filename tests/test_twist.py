@@ -98,6 +98,14 @@ def _along_ray_noise(points, sigma, rng):
     return points * (1.0 + rng.normal(0.0, sigma, len(points)) / np.linalg.norm(points, axis=1))[:, None]
 
 
+def _turned_and_moved(pts, axis_pt, theta_deg, rng):
+    """Limb points twisted by theta about x through axis_pt, moved by a few mm, with 0.2 mm of image noise
+    (across the viewing rays)."""
+    R = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(theta_deg))
+    end = (pts - axis_pt) @ R.T + axis_pt + [0.002, -0.001, 0.003]
+    return end + np.cross(normalize(end), rng.normal(0, 0.0002, end.shape))
+
+
 def test_joint_fit_beats_the_3d_fit_when_depth_is_the_noisy_part(rng):
     """Stereo-like flows: depths off by 2 mm along the rays, image positions by 0.2 mm across them. The joint
     fit (start depths as unknowns, depths down-weighted) is unbiased and far more precise than 3D Kabsch; a
@@ -108,9 +116,7 @@ def test_joint_fit_beats_the_3d_fit_when_depth_is_the_noisy_part(rng):
     errors = {"3d": [], "joint": []}
     for trial in range(20):
         theta = 6.0 if trial % 2 else -6.0
-        R = axis_angle_matrix(x, np.radians(theta))
-        end = (pts - axis_pt) @ R.T + axis_pt + [0.002, -0.001, 0.003]
-        end = end + np.cross(normalize(end), rng.normal(0, 0.0002, end.shape))  # across the rays
+        end = _turned_and_moved(pts, axis_pt, theta, rng)
         start, end = _along_ray_noise(pts, 0.002, rng), _along_ray_noise(end, 0.002, rng)
         for name, cfg in (("3d", TwistConfig(fit_space="3d")), ("joint", joint)):
             errors[name].append(np.degrees(fit_twist(start, end, x, cfg).rate_rad) - theta)
@@ -131,9 +137,7 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
     errors = {"one weight": [], "own sigma": []}
     for trial in range(20):
         theta = 6.0 if trial % 2 else -6.0
-        R = axis_angle_matrix(x, np.radians(theta))
-        end = (pts - axis_pt) @ R.T + axis_pt + [0.002, -0.001, 0.003]
-        end = end + np.cross(normalize(end), rng.normal(0, 0.0002, end.shape))
+        end = _turned_and_moved(pts, axis_pt, theta, rng)
         s_start, s_end = np.exp(rng.uniform(np.log(3e-4), np.log(5e-3), (2, len(pts))))
         start = pts * (1.0 + rng.normal(0.0, s_start) / np.linalg.norm(pts, axis=1))[:, None]
         end = end * (1.0 + rng.normal(0.0, s_end) / np.linalg.norm(end, axis=1))[:, None]

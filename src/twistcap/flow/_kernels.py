@@ -434,16 +434,14 @@ def pack_params(config) -> np.ndarray:
 
 
 @njit(cache=True, fastmath=_FAST)
+def _clamp(v, lo, hi):
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@njit(cache=True, fastmath=_FAST)
 def _bilinear_at(img, x, y):
     H, W = img.shape[0], img.shape[1]
-    if x < 0.0:
-        x = 0.0
-    elif x > W - 1.001:
-        x = W - 1.001
-    if y < 0.0:
-        y = 0.0
-    elif y > H - 1.001:
-        y = H - 1.001
+    x, y = _clamp(x, 0.0, W - 1.001), _clamp(y, 0.0, H - 1.001)
     x0, y0 = int(x), int(y)
     fx, fy = x - x0, y - y0
     return (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x0 + 1] * fx * (1 - fy) + img[y0 + 1, x0] * (1 - fx) * fy
@@ -468,14 +466,7 @@ def _cubic_row_at(img, x, y):
     along the rows that turns up as disparity. Across the rows both stereo images are sampled at the same
     fractional y, so linear is enough there (and half the cost)."""
     H, W = img.shape[0], img.shape[1]
-    if x < 1.0:
-        x = 1.0
-    elif x > W - 2.001:
-        x = W - 2.001
-    if y < 0.0:
-        y = 0.0
-    elif y > H - 1.001:
-        y = H - 1.001
+    x, y = _clamp(x, 1.0, W - 2.001), _clamp(y, 0.0, H - 1.001)
     x0, y0 = int(x), int(y)
     fx, fy = x - x0, y - y0
     w0, w1, w2, w3 = _keys(fx + 1.0), _keys(fx), _keys(1.0 - fx), _keys(2.0 - fx)
