@@ -229,3 +229,32 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-6)
     # converges onto the true end point
     assert np.median(np.linalg.norm(out[ok] - project(end, rec.camera)[ok], axis=1)) < 0.3
+
+
+def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_path):
+    """At 14 deg/frame of twist OpenCV's unmasked backward run drifts at the limb's flanks and the forward-
+    backward test drops good flows; the masked backward run (default) keeps many more, and accurate ones."""
+    from tests.conftest import make_recording
+
+    path = make_recording(tmp_path, "fast", frames=3, **{"parametric.twist_hz": 1.0})
+    rng = np.random.default_rng(5)
+    counts, errors = {}, {}
+    for check in ("masked", "pyramid"):
+        config = replace(FlowConfig(), lk_back_check=check)
+        counts[check], errors[check] = [], []
+        for rec, truth, a, b, fa, fb, mask in _forearm_pairs(path, [(0, 1)]):
+            assert abs(truth.twist_increments_deg["R_FOREARM"][1]) > 12
+            ffa, ffb = prepare_frame(fa, rec.camera, config.hch), prepare_frame(fb, rec.camera, config.hch)
+            px = sample_markers(ffa, mask, config)
+            start, end = truth.flow(a, b, px, rec.camera)
+            # The tracker's prediction is good to about a millimetre (the last rate, the markers' motion).
+            predicted = np.where(np.isfinite(end), end + rng.normal(0, 0.001, end.shape), start)
+            flow = hch_flow(ffa, ffb, px, rec.camera, config, predicted=predicted)
+            ok = flow.valid & np.isfinite(end).all(axis=1)
+            counts[check].append(ok.sum())
+            errors[check].append(np.linalg.norm(flow.vectors - (end - start), axis=1)[ok])
+    # measured: 116 + 201 flows against 14 + 37; median error 0.80 mm (the forward run is the same: only the
+    # accepted set differs, and what the masked check adds meets the synthetic accuracy figures).
+    assert sum(counts["masked"]) > 2 * sum(counts["pyramid"])
+    masked = np.concatenate(errors["masked"])
+    assert np.median(masked) <= 0.0015 and (masked < 0.003).mean() >= 0.9

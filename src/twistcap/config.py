@@ -239,6 +239,8 @@ class FlowConfig:
     refine: Literal["lk", "parabola", "none"] = "lk"  # below the grid: Lucas-Kanade, or the distance parabola
     hch_fallback: bool = False  # refine = lk: points Lucas-Kanade cannot refine fall back to HCH alone
     lk_fb_tolerance_px: float = 0.5  # Lucas-Kanade refinement: forward-backward error allowed
+    lk_back_check: Literal["masked", "pyramid"] = "masked"  # the backward run: the same masked Lucas-Kanade
+    #                                 (from the predicted motion), or OpenCV's pyramidal one (from zero motion)
     lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
     lk_half_window_px: int = 6  # Lucas-Kanade window half size; 0: the HCH radius at the surface's depth
     lk_min_eigenvalue: float = 1.0  # smaller eigenvalue of the window's gradient matrix (grey levels^2/px^2):

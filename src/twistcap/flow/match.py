@@ -100,7 +100,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     accepted = np.zeros(M, dtype=bool)
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
-        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config)
+        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config, pred_uv)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -219,13 +219,14 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
     fraction of a pixel, which a histogram cannot. A refinement is trusted when it moved at most
-    ``lk_max_shift_px`` from the HCH match and an independent backward run (started where the forward run
-    ended, not at the start) returns within ``lk_fb_tolerance_px`` of the start.
+    ``lk_max_shift_px`` from the HCH match and a backward run from where it ended returns within
+    ``lk_fb_tolerance_px`` of the start; the backward run knows the predicted motion, not the start or the
+    forward match (``lk_back_check``: the same masked tracker, default, or OpenCV's pyramidal one).
     """
     la, lb = _lightness_u8(ff_a), _lightness_u8(ff_b)
     sel = np.nonzero(valid)[0]
@@ -240,7 +241,6 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
         sel = sel[jump <= config.lk_depth_jump_m]
     if not len(sel):
         return out, ok, edge
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
     # Forward: masked, zero-mean Lucas-Kanade from the HCH match (twistcap.flow.lk explains why not OpenCV's).
     template, gx, gy = _float_planes(ff_a)
     image = _float_planes(ff_b)[0]
@@ -249,19 +249,50 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
                 refined, status)
-    p1 = np.where(status[:, None], refined, end_uv[sel]).astype(np.float32).reshape(-1, 1, 2)
-    # Backward run from where the forward run ended, with no knowledge of the start (pyramidal, so that it
-    # can travel the whole displacement): it must find its own way back.
-    back, status_back, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=(9, 9), maxLevel=2,
-                                                    criteria=criteria)
-    p1 = p1.reshape(-1, 2).astype(np.float64)
-    fb = np.hypot(*(back.reshape(-1, 2) - pixels[sel]).T)
+    p1 = np.where(status[:, None], refined, end_uv[sel])
+    if config.lk_back_check == "masked":
+        fb, status_back = _masked_back(ff_a, ff_b, pixels[sel], p1, pred_uv[sel], half, config)
+    else:
+        fb, status_back = _pyramid_back(la, lb, pixels[sel], p1)
     moved = np.hypot(*(p1 - end_uv[sel]).T)
-    trust = status & (status_back.ravel() == 1) & (moved <= config.lk_max_shift_px) & \
-        (fb <= config.lk_fb_tolerance_px)
+    trust = status & status_back & (moved <= config.lk_max_shift_px) & (fb <= config.lk_fb_tolerance_px)
     out[sel[trust]] = p1[trust]
     ok[sel[trust]] = True
     return out, ok, edge
+
+
+def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, starts: np.ndarray, ends: np.ndarray, pred_uv: np.ndarray,
+                 half: int, config: FlowConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Backward run with the forward run's own tracker (masked to the end's surface, zero-mean), from the
+    whole pixel nearest each end back to frame a, started where the predicted motion (not the forward match)
+    puts it. Returns (distance from the start in px, converged). Measured: OpenCV's unmasked pyramidal run
+    drifts at a fast-turning limb's flanks (median forward-backward distance 0.6-0.7 px at 12-15 deg/frame
+    against 0.25 at rest), so half the good flows were dropped there."""
+    template, gx, gy = _float_planes(ff_b)
+    image = _float_planes(ff_a)[0]
+    anchor = np.rint(ends)
+    H, W = template.shape
+    inside = (anchor[:, 0] >= 0) & (anchor[:, 0] < W) & (anchor[:, 1] >= 0) & (anchor[:, 1] < H)
+    anchor = np.where(inside[:, None], anchor, 0.0)
+    initial = anchor - (pred_uv - starts)
+    initial = np.ascontiguousarray(np.where(np.isfinite(initial), initial, anchor))
+    back = np.empty((len(starts), 2))
+    ok = np.zeros(len(starts), dtype=np.bool_)
+    K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), initial, half, config.hch.radius_m,
+                12, 0.01, config.lk_min_eigenvalue, back, ok)
+    # The anchor is the end rounded: carry its sub-pixel remainder over to the start.
+    return np.hypot(*(back + (ends - anchor) - starts).T), ok & inside
+
+
+def _pyramid_back(la: np.ndarray, lb: np.ndarray, starts: np.ndarray, ends: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Backward run with OpenCV's pyramidal Lucas-Kanade from where the forward run ended, with no knowledge of
+    the start or the motion (pyramidal, so that it can travel the whole displacement)."""
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
+    p1 = ends.astype(np.float32).reshape(-1, 1, 2)
+    back, status, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=(9, 9), maxLevel=2,
+                                               criteria=criteria)
+    return np.hypot(*(back.reshape(-1, 2) - starts).T), status.ravel() == 1
 
 
 def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weight: float = 0.0,
