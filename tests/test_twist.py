@@ -153,12 +153,12 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
 
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
-    assert (auto.for_sensor(False).fit_space, auto.for_sensor(False).frame_gap) == ("3d", 2)
-    assert (auto.for_sensor(True).fit_space, auto.for_sensor(True).frame_gap) == ("joint", 1)
-    fixed = TwistConfig(fit_space="3d", frame_gap=3).for_sensor(True)
-    assert (fixed.fit_space, fixed.frame_gap) == ("3d", 3)
+    assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("3d", "joint")
+    assert TwistConfig(fit_space="3d").for_sensor(True).fit_space == "3d"
     with pytest.raises(Exception, match="twist.frame_gap"):
-        TwistConfig(frame_gap=-1)
+        TwistConfig(frame_gap=0)
+    with pytest.raises(Exception, match="twist.keyframe_max_deg"):
+        TwistConfig(keyframe_max_deg=-5)
 
 
 @pytest.fixture(scope="module")
@@ -235,3 +235,20 @@ def test_run_without_twist_links_is_an_error(marker_recording, tmp_path, capsys)
     assert main(["run", str(marker_recording), "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
     assert "no [[link]] with twist = true" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
+    """Arms that swing and bend without twisting (2 s): frame-to-frame increments add their errors up as a
+    random walk; fused with matches against a kept keyframe they do not."""
+    from tests.conftest import make_recording
+    from twistcap.evaluation import score_twist
+
+    path = make_recording(tmp_path, "still", frames=60, seed=1, **{"parametric.twist_amplitude_deg": 0.0})
+    truth = SynthTruth(path)
+    drift = {}
+    for name, overrides in (("keyframes", {}), ("frame to frame", {"twist.keyframe_max_deg": 0})):
+        run(open_recording(path), load_session_config(path / "markers.toml", **overrides), tmp_path / name)
+        drift[name] = sum(s["max_abs_twist_deg"] for s in score_twist(tmp_path / name, truth).values())
+    # measured: 4.5 deg (both forearms' largest |twist| added) against 7.9
+    assert drift["keyframes"] < 0.75 * drift["frame to frame"]
+    assert drift["keyframes"] < 6.0

@@ -398,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, required=True, help="marker and link configuration (TOML)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--twist-method", choices=["fit", "vote"], help="measured angle (default) or the paper's vote")
-    p.add_argument("--frame-gap", type=int, help="also match frame t against t-k (k > 1) to steady slow twist")
+    p.add_argument("--frame-gap", type=int, help="match frame t also against t-k (k > 1) and average, in place of keyframes")
     p.set_defaults(func=cmd_run)
 
     p = _command(sub, "eval", "Score a run against the ground truth of a synthetic recording.",

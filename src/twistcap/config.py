@@ -314,8 +314,10 @@ class TwistConfig:
     #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: by sensor
     depth_weight: float = -1.0  # joint: weight of depths against image positions; < 0: from the residuals
     predict_twist: bool = True  # search around points turned by the last measured rate
-    frame_gap: int = 0  # > 1: also match frame t against t-k and fuse, to lift slow twist above noise;
-    #                     0: by sensor (see for_sensor): 2 for RGB-D, 1 for stereo
+    frame_gap: int = 1  # > 1: match frame t also against t-k and average, in place of the keyframes
+    keyframe_max_deg: float = 15.0  # match frame t also against a kept keyframe and fuse the two by their
+    #                     variances; a new keyframe once the link has turned (about its axis or across it) more
+    #                     than this since. 0: off. Without twist the fused twist then does not drift.
     smoothing: Literal["none", "kalman"] = "none"  # kalman: see rate_change_deg (tried; not better here)
     rate_change_deg: float = 1.0  # Kalman process noise: expected change of the rate per frame (deg/frame)
     deadband_sigma: float = 0.0  # |rate| below this many standard errors reads as no twist (0: off)
@@ -326,20 +328,19 @@ class TwistConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m")
-        if self.frame_gap < 0:
-            raise InputError(f"twist.frame_gap: must be 0 (by sensor) or positive, got {self.frame_gap}")
+        if self.frame_gap < 1:
+            raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
+        if not 0 <= self.keyframe_max_deg <= 90:
+            raise InputError(f"twist.keyframe_max_deg: must be 0 (off) to 90, got {self.keyframe_max_deg}")
 
     def for_sensor(self, stereo: bool) -> "TwistConfig":
-        """The settings left to the sensor ("auto", 0) made concrete. Measured on the synthetic arms: depth
-        from stereo disparity is noisier along the viewing rays than RGB-D depth and spatially correlated,
-        so the joint fit beats the 3D one there (rate RMSE 1.8 -> 0.7 deg/frame) but on RGB-D it drifts
-        (3 s without twist: 4.1 deg against 2.0); fusing frame t-2 halves RGB-D's drift but doubles the
-        per-frame noise of stereo's rates."""
-        fit = self.fit_space if self.fit_space != "auto" else ("joint" if stereo else "3d")
-        gap = self.frame_gap if self.frame_gap > 0 else (1 if stereo else 2)
-        return replace(self, fit_space=fit, frame_gap=gap)
+        """The settings left to the sensor ("auto") made concrete. Measured on the synthetic arms: depth from
+        stereo disparity is noisier along the viewing rays than RGB-D depth and spatially correlated, so the
+        joint fit beats the 3D one there (rate RMSE 1.8 -> 0.7 deg/frame) but on RGB-D it drifts (3 s without
+        twist: 4.1 deg against 2.0)."""
+        return replace(self, fit_space=self.fit_space if self.fit_space != "auto" else ("joint" if stereo else "3d"))
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,11 @@
 
 Per frame: select the link's surface points in the previous frame, predict where each will be (the link's
 rigid motion from its markers, turned by the last measured rate about the estimated limb axis), match them
-by HCH, and estimate the twist increment (robust rigid fit, or the paper's vote). Optionally the rate is
-smoothed by a scalar Kalman filter, and with ``frame_gap`` k > 1 the cumulative twist is also estimated
-against frame t-k (a k-times larger motion over the same flow noise) and the two are averaged.
+by HCH, and estimate the twist increment (robust rigid fit, or the paper's vote). The cumulative twist is
+also measured against a keyframe, kept while the link turns less than ``keyframe_max_deg`` from it, and the
+two are fused by their variances: frame-to-frame errors add up as a random walk, errors against one keyframe
+do not. (Alternatives kept as options: with ``frame_gap`` k > 1, matching frame t-k instead and averaging;
+a scalar Kalman filter on the rate.)
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class LinkTwist:
         self.palm: np.ndarray | None = None
         self.history: deque = deque(maxlen=self.config.frame_gap + 1)  # (ff, ends, twist, others) per frame
         self._samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.twist_var = 0.0  # variance of the cumulative twist (keyframe fusion), radians^2
+        self.keyframe: tuple | None = None  # (ff, ends, twist, variance, others)
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
@@ -79,8 +83,9 @@ class LinkTwist:
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
             self._samples[key] = (mask, sample_markers(ff, mask, self.flow_config))
-            while len(self._samples) > self.config.frame_gap + 1:
-                self._samples.pop(next(iter(self._samples)))
+            keep = self.keyframe[0].index if self.keyframe is not None else None
+            while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
+                self._samples.pop(next(k for k in self._samples if k != keep))
         return self._samples[key]
 
     def _flow(self, ff_a: FlowFrame, ff_b: FlowFrame, ends_a, ends_b, turn_rad: float, others_a, stride: int = 1
@@ -108,8 +113,10 @@ class LinkTwist:
         self.history.append((ff, ends, self.twist, others))
         nan3 = np.full((3, 3), np.nan)
         if ends is None or prev is None or prev[1] is None:
-            # No increment: keep the cumulative twist, let the rate's uncertainty grow.
+            # No increment: keep the cumulative twist, let the rate's uncertainty grow; a keyframe lives only
+            # through continuous tracking.
             self.rate_var += math.radians(c.rate_change_deg) ** 2
+            self.keyframe = None
             self.history[-1] = (ff, ends, self.twist, others)
             origin = ends[1] if ends is not None else np.full(3, np.nan)
             if ends is not None and self.palm is None:
@@ -121,6 +128,7 @@ class LinkTwist:
             self.palm = link_frame(*ends_prev)
         x0 = normalize(ends_prev[1] - ends_prev[0])
         flow, T, mask = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
+        key_matched = True
         v = flow.valid
         axis = surface_axis(ff_prev.points, mask, x0)
         if c.method == "vote":
@@ -132,6 +140,8 @@ class LinkTwist:
             rate = self._smooth(measured, stderr)
             if c.frame_gap > 1 and np.isfinite(rate):
                 rate = self._fuse_gap(ff, ends, rate)
+            elif c.keyframe_max_deg > 0 and np.isfinite(rate):
+                rate, self.twist_var, key_matched = self._fuse_keyframe(ff, ends, rate, stderr, ff_prev.index)
             if np.isfinite(rate) and c.deadband_sigma > 0 and abs(rate) < c.deadband_sigma * stderr:
                 rate = 0.0
             conf = 0.0 if not np.isfinite(rate) else fit.inlier_fraction * min(1.0, n_used / 100.0) / (
@@ -139,6 +149,8 @@ class LinkTwist:
         if np.isfinite(rate):
             self.twist += rate
         self.history[-1] = (ff, ends, self.twist, others)
+        if c.keyframe_max_deg > 0 and c.frame_gap <= 1 and c.method == "fit":
+            self._renew_keyframe(ff, ends, others, key_matched)
         x1 = normalize(ends[1] - ends[0])
         turn = rate if np.isfinite(rate) else 0.0
         self.palm = axis_angle_matrix(x1, turn) @ minimal_rotation(x0, x1) @ self.palm
@@ -189,6 +201,36 @@ class LinkTwist:
         via_prev = self.twist + rate
         return 0.5 * (via_gap + via_prev) - self.twist
 
+    def _fuse_keyframe(self, ff: FlowFrame, ends, rate: float, stderr: float, prev_index: int
+                       ) -> tuple[float, float, bool]:
+        """Fuse the twist reached via the previous frame with the one measured against the keyframe, each
+        weighted by its variance. Returns (the increment that lands on the fused twist, the fused twist's
+        variance, whether the keyframe could be matched). While a keyframe is kept its errors do not add up:
+        a link matched against one frame does not drift."""
+        var_prev = self.twist_var + stderr ** 2
+        kf = self.keyframe
+        if kf is None or kf[0].index == prev_index:
+            return rate, var_prev, True
+        ff_k, ends_k, twist_k, var_k, others_k = kf
+        flow, _, mask = self._flow(ff_k, ff, ends_k, ends, self.twist + rate - twist_k, others_k)
+        axis = surface_axis(ff_k.points, mask, normalize(ends_k[1] - ends_k[0]))
+        v = flow.valid
+        fit = fit_twist(flow.start[v], flow.end[v], axis, self.config, **_depth_sigmas(flow))
+        if not (np.isfinite(fit.rate_rad) and np.isfinite(fit.stderr_rad)):
+            return rate, var_prev, False
+        var_key = var_k + (fit.stderr_rad * STDERR_INFLATION) ** 2
+        via_prev, via_key = self.twist + rate, twist_k + fit.rate_rad
+        fused = (via_prev * var_key + via_key * var_prev) / (var_prev + var_key)
+        return fused - self.twist, var_prev * var_key / (var_prev + var_key), True
+
+    def _renew_keyframe(self, ff: FlowFrame, ends, others, matched: bool) -> None:
+        """This frame becomes the keyframe when there is none, when the keyframe could not be matched, or when
+        the link has turned (about its axis or across it) more than ``keyframe_max_deg`` since."""
+        limit = math.radians(self.config.keyframe_max_deg)
+        kf = self.keyframe
+        if kf is None or not matched or abs(self.twist - kf[2]) > limit or _swing(kf[1], ends) > limit:
+            self.keyframe = (ff, ends, self.twist, self.twist_var, others)
+
     def _vote(self, flow: Flow3D, T: np.ndarray, ends_prev) -> tuple[float, float, int, float]:
         v = flow.valid
         if v.sum() < self.config.min_flows:
@@ -204,6 +246,12 @@ class LinkTwist:
         conf = 0.0 if z == 0 else abs(votes.counts["+y"] - votes.counts["-y"]) / max(
             votes.counts["+y"] + votes.counts["-y"], 1)
         return votes.direction * math.radians(self.config.vote_angle_deg), float("nan"), int(v.sum()), conf
+
+
+def _swing(ends_a, ends_b) -> float:
+    """Angle (radians) between two poses of a link's marker line."""
+    cos = normalize(ends_a[1] - ends_a[0]) @ normalize(ends_b[1] - ends_b[0])
+    return math.acos(float(np.clip(cos, -1.0, 1.0)))
 
 
 def surface_axis(points: np.ndarray, mask: np.ndarray, marker_axis: np.ndarray, min_points: int = 200) -> np.ndarray:
