@@ -100,7 +100,8 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     accepted = np.zeros(M, dtype=bool)
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
-        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config, pred_uv)
+        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config, pred_uv,
+                                        predicted is not None)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -219,7 +220,7 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray, predicted: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -250,10 +251,16 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
                 refined, status)
     p1 = np.where(status[:, None], refined, end_uv[sel])
-    if config.lk_back_check == "masked":
-        fb, status_back = _masked_back(ff_a, ff_b, pixels[sel], p1, pred_uv[sel], half, config)
+    if config.lk_back_check == "masked" and predicted:
+        # The masked tracker started where the predicted motion puts the start: it knows neither the start
+        # nor the forward match.
+        back, status_back = _masked_back(ff_a, ff_b, p1, p1 - (pred_uv[sel] - pixels[sel]), half, config)
     else:
-        fb, status_back = _pyramid_back(la, lb, pixels[sel], p1)
+        back, status_back = _pyramid_back(la, lb, p1)
+        if config.lk_back_check == "masked":  # no prediction: refined from where the pyramidal run got to
+            back, status_back = _masked_back(ff_a, ff_b, p1, np.where(status_back[:, None], back, np.nan), half,
+                                             config)
+    fb = np.hypot(*(back - pixels[sel]).T)
     moved = np.hypot(*(p1 - end_uv[sel]).T)
     trust = status & status_back & (moved <= config.lk_max_shift_px) & (fb <= config.lk_fb_tolerance_px)
     out[sel[trust]] = p1[trust]
@@ -261,38 +268,38 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     return out, ok, edge
 
 
-def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, starts: np.ndarray, ends: np.ndarray, pred_uv: np.ndarray,
-                 half: int, config: FlowConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Backward run with the forward run's own tracker (masked to the end's surface, zero-mean), from the
-    whole pixel nearest each end back to frame a, started where the predicted motion (not the forward match)
-    puts it. Returns (distance from the start in px, converged). Measured: OpenCV's unmasked pyramidal run
-    drifts at a fast-turning limb's flanks (median forward-backward distance 0.6-0.7 px at 12-15 deg/frame
-    against 0.25 at rest), so half the good flows were dropped there."""
+def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np.ndarray, half: int,
+                 config: FlowConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Backward run with the forward run's own tracker (masked to the end's surface, zero-mean): from the
+    whole pixel nearest each end back to frame a, started at ``initial``. Returns (positions in frame a of the
+    ends, converged). Measured: OpenCV's unmasked pyramidal run alone drifts at a fast-turning limb's flanks
+    (median forward-backward distance 0.6-0.7 px at 12-15 deg/frame against 0.25 at rest), so half the good
+    flows were dropped there."""
     template, gx, gy = _float_planes(ff_b)
     image = _float_planes(ff_a)[0]
     anchor = np.rint(ends)
     H, W = template.shape
     inside = (anchor[:, 0] >= 0) & (anchor[:, 0] < W) & (anchor[:, 1] >= 0) & (anchor[:, 1] < H)
     anchor = np.where(inside[:, None], anchor, 0.0)
-    initial = anchor - (pred_uv - starts)
-    initial = np.ascontiguousarray(np.where(np.isfinite(initial), initial, anchor))
-    back = np.empty((len(starts), 2))
-    ok = np.zeros(len(starts), dtype=np.bool_)
-    K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), initial, half, config.hch.radius_m,
-                12, 0.01, config.lk_min_eigenvalue, back, ok)
-    # The anchor is the end rounded: carry its sub-pixel remainder over to the start.
-    return np.hypot(*(back + (ends - anchor) - starts).T), ok & inside
+    known = np.isfinite(initial).all(axis=1)
+    start = np.where(known[:, None], initial + (anchor - ends), anchor)  # for the whole-pixel window
+    back = np.empty((len(ends), 2))
+    ok = np.zeros(len(ends), dtype=np.bool_)
+    K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
+                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok)
+    # The anchor is the end rounded: carry its sub-pixel remainder back over.
+    return back + (ends - anchor), ok & inside & known
 
 
-def _pyramid_back(la: np.ndarray, lb: np.ndarray, starts: np.ndarray, ends: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _pyramid_back(la: np.ndarray, lb: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Backward run with OpenCV's pyramidal Lucas-Kanade from where the forward run ended, with no knowledge of
-    the start or the motion (pyramidal, so that it can travel the whole displacement)."""
+    the start or the motion (pyramidal, so that it can travel the whole displacement). Returns (positions in
+    frame a, converged)."""
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.01)
     p1 = ends.astype(np.float32).reshape(-1, 1, 2)
     back, status, _ = cv2.calcOpticalFlowPyrLK(lb, la, p1.copy(), None, winSize=(9, 9), maxLevel=2,
                                                criteria=criteria)
-    return np.hypot(*(back.reshape(-1, 2) - starts).T), status.ravel() == 1
+    return back.reshape(-1, 2).astype(np.float64), status.ravel() == 1
 
 
 def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weight: float = 0.0,

@@ -66,7 +66,7 @@ class LinkTwist:
         self.twist = 0.0  # radians, cumulative
         self.palm: np.ndarray | None = None
         self.history: deque = deque(maxlen=self.config.frame_gap + 1)  # (ff, ends, twist, others) per frame
-        self._samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame -> (invisible markers, limb axis)
         self.twist_var = 0.0  # variance of the cumulative twist (keyframe fusion), radians^2
         self.keyframe: tuple | None = None  # (ff, ends, twist, variance, others)
 
@@ -77,12 +77,14 @@ class LinkTwist:
         return np.asarray(a.position, float), np.asarray(b.position, float)
 
     def _sampled(self, ff: FlowFrame, ends, others) -> tuple[np.ndarray, np.ndarray]:
-        """The link's region and invisible markers in ``ff`` (memoised: a frame is the start of two matches
-        when ``frame_gap`` > 1). Keyed by frame number: an ``id()`` can be reused once a frame is freed."""
+        """The link's invisible markers in ``ff`` and its limb axis there (memoised: a frame is the start of
+        two matches, from the previous frame and from the keyframe). Keyed by frame number: an ``id()`` can be
+        reused once a frame is freed."""
         key = ff.index
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
-            self._samples[key] = (mask, sample_markers(ff, mask, self.flow_config))
+            axis = surface_axis(ff.points, mask, normalize(ends[1] - ends[0]))
+            self._samples[key] = (sample_markers(ff, mask, self.flow_config), axis)
             keep = self.keyframe[0].index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
                 self._samples.pop(next(k for k in self._samples if k != keep))
@@ -90,9 +92,11 @@ class LinkTwist:
 
     def _flow(self, ff_a: FlowFrame, ff_b: FlowFrame, ends_a, ends_b, turn_rad: float, others_a, stride: int = 1
               ) -> tuple[Flow3D, np.ndarray, np.ndarray]:
+        """Flows of the link's invisible markers from frame a to b, the link's rigid motion T (4x4) and the
+        limb axis in frame a."""
         A0, B0 = ends_a
         A1, B1 = ends_b
-        mask, pixels = self._sampled(ff_a, ends_a, others_a)
+        pixels, axis = self._sampled(ff_a, ends_a, others_a)
         pixels = pixels[::stride]
         T = link_motion(A0, B0, A1, B1)
         raw = ff_a.points[pixels[:, 1], pixels[:, 0]].astype(np.float64)
@@ -100,7 +104,7 @@ class LinkTwist:
         if self.config.predict_twist and turn_rad and len(raw):
             pred = rotate_about_limb(raw, A0, B0, turn_rad)
         pred = pred @ T[:3, :3].T + T[:3, 3]
-        return hch_flow(ff_a, ff_b, pixels, self.camera, self.flow_config, predicted=pred), T, mask
+        return hch_flow(ff_a, ff_b, pixels, self.camera, self.flow_config, predicted=pred), T, axis
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
         """Estimate the twist increment from the previous frame given to :meth:`update` to this one."""
@@ -127,10 +131,9 @@ class LinkTwist:
         if self.palm is None:
             self.palm = link_frame(*ends_prev)
         x0 = normalize(ends_prev[1] - ends_prev[0])
-        flow, T, mask = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
+        flow, T, axis = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
         key_matched = True
         v = flow.valid
-        axis = surface_axis(ff_prev.points, mask, x0)
         if c.method == "vote":
             rate, stderr, n_used, conf = self._vote(flow, T, ends_prev)
             measured = rate
@@ -192,8 +195,7 @@ class LinkTwist:
         if ends_k is None:
             return rate
         # Every other marker is enough here: the k-frame motion is k times larger than the noise it fights.
-        flow, _, mask = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k, stride=2)
-        axis = surface_axis(ff_k.points, mask, normalize(ends_k[1] - ends_k[0]))
+        flow, _, axis = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k, stride=2)
         fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], axis, self.config, **_depth_sigmas(flow))
         if not np.isfinite(fit.rate_rad):
             return rate
@@ -212,8 +214,7 @@ class LinkTwist:
         if kf is None or kf[0].index == prev_index:
             return rate, var_prev, True
         ff_k, ends_k, twist_k, var_k, others_k = kf
-        flow, _, mask = self._flow(ff_k, ff, ends_k, ends, self.twist + rate - twist_k, others_k)
-        axis = surface_axis(ff_k.points, mask, normalize(ends_k[1] - ends_k[0]))
+        flow, _, axis = self._flow(ff_k, ff, ends_k, ends, self.twist + rate - twist_k, others_k)
         v = flow.valid
         fit = fit_twist(flow.start[v], flow.end[v], axis, self.config, **_depth_sigmas(flow))
         if not (np.isfinite(fit.rate_rad) and np.isfinite(fit.stderr_rad)):
@@ -265,8 +266,8 @@ def surface_axis(points: np.ndarray, mask: np.ndarray, marker_axis: np.ndarray, 
     p = p[np.isfinite(p).all(axis=1)].astype(np.float64)
     if len(p) < min_points:
         return marker_axis
-    _, _, Vt = np.linalg.svd(p - p.mean(axis=0), full_matrices=False)
-    axis = Vt[0]
+    d = p - p.mean(axis=0)
+    axis = np.linalg.eigh(d.T @ d)[1][:, -1]  # the scatter matrix's largest eigenvector (an SVD of d, cheaper)
     if abs(axis @ marker_axis) < np.cos(np.radians(20.0)):  # not elongated along the link: keep the markers
         return marker_axis
     return axis * np.sign(axis @ marker_axis)
