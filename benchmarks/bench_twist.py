@@ -12,6 +12,7 @@ bends without twisting (3 s), and a plain sleeve (shape cues only).
 from __future__ import annotations
 
 import json
+import statistics
 import sys
 import time
 from dataclasses import replace
@@ -79,15 +80,36 @@ def main() -> int:
     print(table(rows, ("recording", "method", "link", "direction ok (|true|>=1)", "rate RMSE deg/frame",
                        "mean |true| deg/frame", "1-s window error median deg", "max |twist| deg",
                        "estimated")))
-    # speed of the whole run (decoding included) on the 0.6 Hz recording, fit method
-    sess = results["twist 0.6 Hz"]["fit"]["session"]
+    # The no-twist figure on other renders of the same motion (textures and noise from other seeds).
+    drift = {}
+    for seed in (1, 2, 3, 4):
+        path = recording(f"twist-no_twist-seed{seed}", **scenes(quick)["no twist (3 s)"], seed=seed)
+        res = run_one(f"no twist seed {seed}", path, "fit")["twist"]
+        drift[seed] = {link: t["max_abs_twist_deg"] for link, t in res.items()}
+    print("\nno twist (3 s), other seeds: max |twist| deg " + "; ".join(
+        f"seed {seed} " + " / ".join(f"{v:.1f}" for v in d.values()) for seed, d in drift.items()))
+    summary["no twist (3 s), other seeds"] = drift
+    # Speed of the whole run (decoding included) on the 0.6 Hz recording, fit method, interleaved with the
+    # session-2 configuration (OpenCV's backward check, frame-gap averaging) as the same-run baseline.
+    path = recording("twist-twist_06_Hz", **scenes(quick)["twist 0.6 Hz"])
+    baseline = {"twist.keyframe_max_deg": 0, "twist.frame_gap": 2, "flow.lk_back_check": "pyramid"}
+    fps, sessions = {"defaults": [], "session-2 configuration": []}, []
+    for _ in range(3):
+        for name, extra in (("defaults", {}), ("session-2 configuration", baseline)):
+            sess = run_one("twist 0.6 Hz", path, "fit", extra)["session"]
+            fps[name].append(sess["timing"]["frames_per_second"])
+            if name == "defaults":
+                sessions.append(sess)
+    sess = sorted(sessions, key=lambda x: x["timing"]["frames_per_second"])[1]  # the median run
     timing = sess["timing"]
-    print(f"\nrun speed (twist 0.6 Hz, {sess['frames_processed']} frames, fit, decoding in a reader thread): "
-          f"{timing['frames_per_second']} frames/s; ms per frame: "
+    med = {k: statistics.median(v) for k, v in fps.items()}
+    print(f"\nrun speed (twist 0.6 Hz, {sess['frames_processed']} frames, fit, decoding in a reader thread), median "
+          f"of 3 interleaved runs: {med['defaults']:.1f} frames/s, {med['defaults'] / med['session-2 configuration']:.2f}x "
+          f"the session-2 configuration ({med['session-2 configuration']:.1f}); ms per frame in the median run: "
           + ", ".join(f"{k} {v:.2f}" for k, v in timing["ms_per_frame"].items())
           + f"; decoding itself {1000 * timing['decode_seconds_in_reader_thread'] / sess['frames_processed']:.2f} "
           f"ms per frame in the reader thread")
-    save("twist", {"summary": summary, "speed": timing})
+    save("twist", {"summary": summary, "speed": timing, "speed_runs_fps": fps})
     return 0
 
 
