@@ -94,7 +94,8 @@ def test_measured_angle_rejects_wrong_flows(rng):
 
 
 def _along_ray_noise(points, sigma, rng):
-    """Move points along their viewing rays by N(0, sigma) metres (a depth sensor's error)."""
+    """Move points along their viewing rays by N(0, sigma) metres (a depth sensor's error; sigma a number or
+    one per point)."""
     return points * (1.0 + rng.normal(0.0, sigma, len(points)) / np.linalg.norm(points, axis=1))[:, None]
 
 
@@ -139,8 +140,7 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
         theta = 6.0 if trial % 2 else -6.0
         end = _turned_and_moved(pts, axis_pt, theta, rng)
         s_start, s_end = np.exp(rng.uniform(np.log(3e-4), np.log(5e-3), (2, len(pts))))
-        start = pts * (1.0 + rng.normal(0.0, s_start) / np.linalg.norm(pts, axis=1))[:, None]
-        end = end * (1.0 + rng.normal(0.0, s_end) / np.linalg.norm(end, axis=1))[:, None]
+        start, end = _along_ray_noise(pts, s_start, rng), _along_ray_noise(end, s_end, rng)
         errors["one weight"].append(np.degrees(fit_twist(start, end, x, joint).rate_rad) - theta)
         errors["own sigma"].append(np.degrees(fit_twist(start, end, x, joint, start_sigma=s_start,
                                                         end_sigma=s_end).rate_rad) - theta)
