@@ -24,7 +24,7 @@ from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..types import CameraModel, Flow3D, MarkerObservation
 from .estimate import fit_twist, vote
 from .link import link_frame, link_motion
-from .select import link_region
+from .select import link_region, region_bbox
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 
@@ -83,7 +83,9 @@ class LinkTwist:
         key = ff.index
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
-            axis = surface_axis(ff.points, mask, normalize(ends[1] - ends[0]))
+            box = region_bbox(ends[0], ends[1], self.camera, self.config)  # the mask lies inside it
+            u0, u1, v0, v1 = box if box is not None else (0, 0, 0, 0)
+            axis = surface_axis(ff.points[v0:v1, u0:u1], mask[v0:v1, u0:u1], normalize(ends[1] - ends[0]))
             self._samples[key] = (sample_markers(ff, mask, self.flow_config), axis)
             keep = self.keyframe[0].index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
