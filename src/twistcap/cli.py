@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
-
-import numpy as np
 import sys
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 from . import __version__
 from .errors import InputError, TwistcapError
@@ -180,9 +180,8 @@ def cmd_calibrate_stereo(args) -> int:
 
     left, right = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
     board = parse_board(args.board)
-    messages = []
     calib = calibrate_stereo(left, right, board, args.square, max_view_error_px=args.max_view_error,
-                             log=lambda m: messages.append(m) or print(m, file=sys.stderr))
+                             log=lambda m: print(m, file=sys.stderr))
     used = [(l, r) for l, r in zip(left, right) if Path(l).name in calib.views]
     pl = [find_corners(read_gray(l), board) for l, _ in used]
     pr = [find_corners(read_gray(r), board) for _, r in used]

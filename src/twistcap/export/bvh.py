@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import InputError, ShapeError
+from ..geometry import normalize
 from ..io.atomic import atomic_file
 from ..kinematics import link_chains
 from .formats import _LAB, camera_to_lab
@@ -37,10 +38,6 @@ def _hold_last(x: np.ndarray) -> np.ndarray:
     idx = np.maximum.accumulate(idx)
     idx[idx < 0] = int(np.argmax(ok))
     return x[idx]
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def _roll_from_plane(a: np.ndarray, a_next: np.ndarray) -> np.ndarray:
@@ -64,7 +61,7 @@ def _roll_from_plane(a: np.ndarray, a_next: np.ndarray) -> np.ndarray:
 
 def _frames(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(T, 3, 3) rotation matrices with columns a, b (made orthogonal to a), a x b."""
-    b = _unit(b - np.sum(b * a, axis=1, keepdims=True) * a)
+    b = normalize(b - np.sum(b * a, axis=1, keepdims=True) * a)
     return np.stack([a, b, np.cross(a, b)], axis=2)
 
 
@@ -101,7 +98,7 @@ def write_bvh(path: str | os.PathLike, trajectories: np.ndarray, names: list[str
     starts = [pos[c[0]] for c in chains]
     root_pos = np.mean(starts, axis=0)
     if len(chains) == 2:
-        x_r = _unit(starts[1] - starts[0])
+        x_r = normalize(starts[1] - starts[0])
         G_root = _frames(x_r, np.tile([0.0, 1.0, 0.0], (T, 1)))  # Y up, orthogonalised
         half_width = 0.5 * float(np.median(np.linalg.norm(starts[1] - starts[0], axis=1)))
     else:
@@ -117,13 +114,13 @@ def write_bvh(path: str | os.PathLike, trajectories: np.ndarray, names: list[str
         for j, marker in enumerate(chain):
             last = j == len(chain) - 1
             if not last:
-                a = _unit(pos[chain[j + 1]] - pos[marker])
+                a = normalize(pos[chain[j + 1]] - pos[marker])
                 palm = palms.get((marker, chain[j + 1]))
                 if palm is not None:
                     palm_lab = _hold_last(np.einsum("ij,tjk->tik", _LAB, palm))
                     b = palm_lab[:, :, 1]
                 elif j + 2 < len(chain):
-                    b = _roll_from_plane(a, _unit(pos[chain[j + 2]] - pos[chain[j + 1]]))
+                    b = _roll_from_plane(a, normalize(pos[chain[j + 2]] - pos[chain[j + 1]]))
                 else:
                     b = _roll_from_plane(a, np.tile([0.0, 1.0, 0.0], (T, 1)))
                 G = np.einsum("tij,kj->tik", _frames(a, b), R0)  # rest frame -> current frame

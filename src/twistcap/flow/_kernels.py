@@ -562,11 +562,6 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
 
 
 @njit(cache=True, fastmath=_FAST)
-def _sample(img, x, y):
-    return _cubic_row_at(img, x, y)
-
-
-@njit(cache=True, fastmath=_FAST)
 def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, ok, var):
     """Sub-pixel disparity at (us, vs) by Lucas-Kanade along the row with a slanted window (the disparity
     varies over it as d + a dx + b dy, a surface plane), so that a window wide enough to average image noise
@@ -609,8 +604,8 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
                     continue
                 px[n] = dx
                 py[n] = dy
-                tl[n] = _sample(left, u + dx, v + dy)
-                j0[n] = -0.5 * (_sample(left, u + dx + 1.0, v + dy) - _sample(left, u + dx - 1.0, v + dy))
+                tl[n] = _cubic_row_at(left, u + dx, v + dy)
+                j0[n] = -0.5 * (_cubic_row_at(left, u + dx + 1.0, v + dy) - _cubic_row_at(left, u + dx - 1.0, v + dy))
                 tm += tl[n]
                 gm += j0[n]
                 n += 1
@@ -645,7 +640,7 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
             sm = 0.0
             for k in range(n):
                 x = u + px[k] - (d + (sa * px[k] + sb * py[k]) / half)
-                sr[k] = _sample(right, x, v + py[k])
+                sr[k] = _cubic_row_at(right, x, v + py[k])
                 sm += sr[k]
             sm /= n
             b0 = b1 = b2 = 0.0

@@ -100,8 +100,8 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     accepted = np.zeros(M, dtype=bool)
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
-        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config, pred_uv,
-                                        predicted is not None)
+        lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config,
+                                        pred_uv if predicted is not None else None)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -220,7 +220,7 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray, predicted: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -228,6 +228,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     ``lk_max_shift_px`` from the HCH match and a backward run from where it ended returns within
     ``lk_fb_tolerance_px`` of the start; the backward run knows the predicted motion, not the start or the
     forward match (``lk_back_check``: the same masked tracker, default, or OpenCV's pyramidal one).
+    ``pred_uv``: the predicted end positions, None when the caller predicted nothing.
     """
     la, lb = _lightness_u8(ff_a), _lightness_u8(ff_b)
     sel = np.nonzero(valid)[0]
@@ -251,7 +252,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
                 refined, status)
     p1 = np.where(status[:, None], refined, end_uv[sel])
-    if config.lk_back_check == "masked" and predicted:
+    if config.lk_back_check == "masked" and pred_uv is not None:
         # The masked tracker started where the predicted motion puts the start: it knows neither the start
         # nor the forward match.
         back, status_back = _masked_back(ff_a, ff_b, p1, p1 - (pred_uv[sel] - pixels[sel]), half, config)

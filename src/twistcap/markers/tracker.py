@@ -281,7 +281,6 @@ class MarkerTracker:
             b = found.get(id(s))
             position = None
             if b is not None:
-                position = None
                 if self.stereo_q is not None and frame.right is not None:
                     position = self._triangulate(frame, s, b)
                 if position is None:
