@@ -132,6 +132,16 @@ def test_cli_export_and_report(marker_recording, tmp_path, capsys):
     ok = np.isfinite(flex)
     np.testing.assert_allclose(cols["elbow_flex_r"][ok], flex[ok], atol=0.05)  # (gaps filled in the file)
     assert len(times) >= 0.9 * len(twist)
+    # --lowpass filters pro/supination like the markers: smoother, same course
+    assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12", "--lowpass", "3",
+                 "--out", str(out / "smooth.mot")]) == 0
+    _, smooth, _ = read_mot(out / "smooth.mot")
+    raw, low = cols["pro_sup_r"], smooth["pro_sup_r"]
+    both = np.isfinite(raw) & np.isfinite(low)
+    assert both.sum() > 20 and not np.allclose(raw[both], low[both], atol=1e-3)
+    np.testing.assert_allclose(low, lowpass(raw, 30.0, 3.0), atol=1e-4)  # the markers' filter (tested above)
+    assert np.std(np.diff(low[both], 2)) < 0.7 * np.std(np.diff(raw[both], 2))
+    assert np.median(np.abs(low[both] - raw[both])) < 1.0  # degrees
 
 
 def _arm_motion(T=60, seed=0):

@@ -287,7 +287,7 @@ def cmd_export(args) -> int:
               f"(lab frame, Y up, cm)")
         return 0
     if args.format == "mot":
-        rows, cols = _export_mot(args.results, session, out, x, names, fps)
+        rows, cols = _export_mot(args.results, session, out, x, names, fps, args.lowpass)
         print(f"wrote {out}: {rows} of {x.shape[0]} frames, {', '.join(cols)} (degrees; pro_sup relative to the "
               f"first frame)")
         return 0
@@ -304,13 +304,16 @@ def _session_links(results: Path, session: dict) -> list:
     return session_links(session, str(results / "session.json"))
 
 
-def _export_mot(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float):
+def _export_mot(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float,
+                lowpass_hz: float = 0.0):
     from .export import write_mot
     from .io.results import read_twist_csv
-    from .kinematics import arm_angles
+    from .kinematics import arm_angles, lowpass
 
     twist = read_twist_csv(results / "twist.csv") if (results / "twist.csv").exists() else None
     columns = arm_angles(x, names, _session_links(results, session), twist)
+    if lowpass_hz:  # the markers were filtered; the twist gets the same filter (elbow flexion follows the markers)
+        columns = {k: lowpass(v, fps, lowpass_hz) if k.startswith("pro_sup_") else v for k, v in columns.items()}
     return write_mot(out, np.arange(len(x)) / fps, columns), list(columns)
 
 
