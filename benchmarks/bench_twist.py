@@ -1,7 +1,10 @@
 """Twist: the measured angle and the paper's vote on synthetic arms and on arms driven by real motion capture;
 speed of the whole `twistcap run`.
 
-    python benchmarks/bench_twist.py [--quick]
+    python benchmarks/bench_twist.py [--quick] [--set twist.fit_space=joint ...]
+
+``--set KEY=VALUE`` (repeatable) changes a configuration value in every run, to measure an alternative against
+the printed defaults; its runs and results go to names tagged with the settings.
 
 Synthetic: both arms, forearm twist +-70 deg at 0.3, 0.6 and 1.0 Hz while shoulders and elbows move, 30 fps,
 noise as in the marker benchmark (depth 0.0015 z^2, lighting +-30 %). Real motion: the tennis serve (OptiTrack),
@@ -50,9 +53,27 @@ def scenes(quick: bool) -> dict[str, dict]:
     return s
 
 
-def run_one(name: str, path: Path, method: str, extra: dict | None = None) -> dict:
-    config = load_session_config(path / "markers.toml", **{"twist.method": method, **(extra or {})})
-    out = OUT / "runs" / f"{path.name}-{method}"
+def _settings(argv: list[str]) -> dict:
+    """``--set KEY=VALUE`` pairs (VALUE read as JSON when it parses, else as text)."""
+    out = {}
+    for flag, item in zip(argv, argv[1:]):
+        if flag == "--set":
+            key, _, value = item.partition("=")
+            try:
+                out[key] = json.loads(value)
+            except json.JSONDecodeError:
+                out[key] = value
+    return out
+
+
+SETTINGS = _settings(sys.argv)
+TAG = "".join(f"-{k}={v}" for k, v in SETTINGS.items())
+
+
+def run_one(name: str, path: Path, method: str, extra: dict | None = None, *, settings: bool = True) -> dict:
+    chosen = SETTINGS if settings else {}
+    config = load_session_config(path / "markers.toml", **{"twist.method": method, **chosen, **(extra or {})})
+    out = OUT / "runs" / f"{path.name}-{method}{TAG if settings else ''}"
     session = run(open_recording(path), config, out)
     truth = SynthTruth(path)
     return {"twist": score_twist(out, truth), "markers": score_markers(out, truth), "session": session}
@@ -92,24 +113,27 @@ def main() -> int:
     # Speed of the whole run (decoding included) on the 0.6 Hz recording, fit method, interleaved with the
     # session-2 configuration (OpenCV's backward check, frame-gap averaging) as the same-run baseline.
     path = recording("twist-twist_06_Hz", **scenes(quick)["twist 0.6 Hz"])
-    baseline = {"twist.keyframe_max_deg": 0, "twist.frame_gap": 2, "flow.lk_back_check": "pyramid"}
-    fps, sessions = {"defaults": [], "session-2 configuration": []}, []
+    # With --set, the baseline is the defaults instead.
+    measured = "defaults" if not SETTINGS else "with" + TAG.replace("-", " ")
+    base_name, base_extra = ("session-2 configuration", {"twist.keyframe_max_deg": 0, "twist.frame_gap": 2,
+                                                         "flow.lk_back_check": "pyramid"}) if not SETTINGS else ("defaults", {})
+    fps, sessions = {measured: [], base_name: []}, []
     for _ in range(3):
-        for name, extra in (("defaults", {}), ("session-2 configuration", baseline)):
-            sess = run_one("twist 0.6 Hz", path, "fit", extra)["session"]
+        for name, extra, own in ((measured, {}, True), (base_name, base_extra, not SETTINGS)):
+            sess = run_one("twist 0.6 Hz", path, "fit", extra, settings=own)["session"]
             fps[name].append(sess["timing"]["frames_per_second"])
-            if name == "defaults":
+            if name == measured:
                 sessions.append(sess)
     sess = sorted(sessions, key=lambda x: x["timing"]["frames_per_second"])[1]  # the median run
     timing = sess["timing"]
     med = {k: statistics.median(v) for k, v in fps.items()}
     print(f"\nrun speed (twist 0.6 Hz, {sess['frames_processed']} frames, fit, decoding in a reader thread), median "
-          f"of 3 interleaved runs: {med['defaults']:.1f} frames/s, {med['defaults'] / med['session-2 configuration']:.2f}x "
-          f"the session-2 configuration ({med['session-2 configuration']:.1f}); ms per frame in the median run: "
+          f"of 3 interleaved runs: {measured} {med[measured]:.1f} frames/s, {med[measured] / med[base_name]:.2f}x "
+          f"the {base_name} ({med[base_name]:.1f}); ms per frame in the median run: "
           + ", ".join(f"{k} {v:.2f}" for k, v in timing["ms_per_frame"].items())
           + f"; decoding itself {1000 * timing['decode_seconds_in_reader_thread'] / sess['frames_processed']:.2f} "
           f"ms per frame in the reader thread")
-    save("twist", {"summary": summary, "speed": timing, "speed_runs_fps": fps})
+    save("twist" + TAG, {"summary": summary, "speed": timing, "speed_runs_fps": fps, "settings": SETTINGS})
     return 0
 
 
