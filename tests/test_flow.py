@@ -223,12 +223,50 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     ref, ok_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0)
     gx, gy = gradients(T)
     out, ok = np.empty((len(px), 2)), np.zeros(len(px), bool)
-    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok)
+    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False)
     assert ok.sum() > 40
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-6)
+    ref_s, ok_s_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True)
+    out_s, ok_s = np.empty((len(px), 2)), np.zeros(len(px), bool)
+    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_s, ok_s, True)
+    np.testing.assert_array_equal(ok_s, ok_s_ref)
+    np.testing.assert_allclose(out_s[ok_s], ref_s[ok_s], atol=1e-6)
+    assert ok_s.sum() > 30 and not np.allclose(out_s[ok & ok_s], out[ok & ok_s])
     # converges onto the true end point
     assert np.median(np.linalg.norm(out[ok] - project(end, rec.camera)[ok], axis=1)) < 0.3
+
+
+def test_symmetric_windows_read_more_of_the_twists_image_motion(tmp_path):
+    """A window cut by the surface mask at a limb's flank reads the inner, faster motion, so the non-affine
+    part of the image motion (the twist's) is read short; mirrored masks (the RGB-D default) read more of it."""
+    from twistcap.calib import project
+
+    from tests.conftest import make_recording
+
+    path = make_recording(tmp_path, "fast", frames=3, **{"parametric.twist_hz": 1.0})
+    slopes = {}
+    for mask_kind in ("surface", "symmetric"):
+        config = replace(FlowConfig(), lk_mask=mask_kind)
+        true_parts, measured_parts = [], []
+        for rec, truth, a, b, fa, fb, mask in _forearm_pairs(path, [(0, 1), (1, 2)]):
+            ffa, ffb = prepare_frame(fa, rec.camera, config.hch), prepare_frame(fb, rec.camera, config.hch)
+            px = sample_markers(ffa, mask, config)
+            _, end = truth.flow(a, b, px, rec.camera)
+            flow = hch_flow(ffa, ffb, px, rec.camera, config, predicted=end)
+            ok = flow.valid & np.isfinite(end).all(axis=1)
+            true_motion = project(end[ok], rec.camera) - flow.start_px[ok]
+            A = np.column_stack([np.ones(ok.sum()), flow.start_px[ok] - flow.start_px[ok].mean(axis=0)])
+            # the affine part (a swing's) taken out of both: what is left is the twist's share of the motion
+            affine = A @ np.linalg.lstsq(A, true_motion, rcond=None)[0]
+            true_parts.append(true_motion - affine)
+            measured_parts.append(flow.end_px[ok] - flow.start_px[ok] - affine)
+        t, m = np.concatenate(true_parts), np.concatenate(measured_parts)
+        slopes[mask_kind] = float(np.sum(m * t) / np.sum(t * t))
+    # measured here (14 deg/frame, the fastest twist): 0.62 (surface) against 0.76 (symmetric; what is left is
+    # the window's average over the curved motion profile); over the 1 Hz benchmark motion 0.86 against 1.04
+    assert slopes["surface"] < 0.7
+    assert slopes["symmetric"] > slopes["surface"] + 0.1
 
 
 def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_path):

@@ -151,9 +151,35 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
     assert abs(np.mean(signed)) < 0.1
 
 
+def test_joint_fit_kernel_matches_numpy_reference(rng):
+    """The numba Gauss-Newton step of the joint fit is the twin of the NumPy one: same residuals, same reduced
+    normal equations over the inliers, same per-flow terms (random flows, a motion away from identity)."""
+    from twistcap.twist._joint import normal_equations as kernel
+    from twistcap.twist.estimate import normal_equations
+
+    n = 60
+    pts, _, _ = limb_surface(n=n, seed=5)
+    d = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    s_meas = np.linalg.norm(pts, axis=1)
+    s = s_meas + rng.normal(0, 0.002, n)
+    R = axis_angle_matrix(normalize(np.array([1.0, 0.2, -0.1])), np.radians(4.0))
+    t = np.array([0.003, -0.002, 0.004])
+    end = pts @ R.T + t + rng.normal(0, 0.001, (n, 3))
+    B = rng.normal(size=(n, 3, 3))
+    ws = rng.uniform(0.1, 1.0, n)
+    inliers = rng.random(n) > 0.2
+    H, rhs, r, Jtg, gtr, gg = np.zeros((6, 6)), np.zeros(6), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros(n), np.zeros(n)
+    kernel(d, s, s_meas, R, t, end, B, ws, inliers, True, H, rhs, r, Jtg, gtr, gg)
+    for got, want in zip((H, rhs, r, Jtg, gtr, gg), normal_equations(d, s, s_meas, R, t, end, B, ws, inliers)):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    H_before = H.copy()
+    kernel(d, s, s_meas, R, t, end, B, ws, ~inliers, False, H, rhs, r, Jtg, gtr, gg)  # residuals only
+    np.testing.assert_array_equal(H, H_before)
+
+
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
-    assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("3d", "joint")
+    assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("joint", "joint")
     assert TwistConfig(fit_space="3d").for_sensor(True).fit_space == "3d"
     with pytest.raises(Exception, match="twist.frame_gap"):
         TwistConfig(frame_gap=0)

@@ -247,6 +247,8 @@ class FlowConfig:
     #                                 windows without 2D texture are not refined
     coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
     coherence_neighbours: int = 8
+    lk_mask: Literal["auto", "surface", "symmetric"] = "auto"  # Lucas-Kanade window: same-surface pixels, and
+    #                   (symmetric) their mirror images too (flow/lk.py); auto: symmetric on RGB-D, surface on stereo
     lk_depth_jump_m: float = 0.0  # no Lucas-Kanade where its window spans a larger depth range (0: always)
     stereo_lk_half_window_px: int = 4  # stereo: slanted-window disparity refinement at the flow ends ...
     stereo_lk_depth_tol_m: float = 0.02  # ... over window pixels within this depth of the centre's
@@ -311,7 +313,7 @@ class TwistConfig:
     inlier_m: float = 0.002  # rigid-fit residual floor for inliers (metres)
     inlier_sigma: float = 2.5  # ... or this many robust standard deviations, if larger
     fit_space: Literal["auto", "3d", "joint"] = "auto"  # rigid fit of the flows: 3D Kabsch, or joint with
-    #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: by sensor
+    #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: joint
     depth_weight: float = -1.0  # joint: weight of depths against image positions; < 0: from the residuals
     predict_twist: bool = True  # search around points turned by the last measured rate
     frame_gap: int = 1  # > 1: match frame t also against t-k and average, in place of the keyframes
@@ -336,11 +338,11 @@ class TwistConfig:
             raise InputError(f"twist.keyframe_max_deg: must be 0 (off) to 90, got {self.keyframe_max_deg}")
 
     def for_sensor(self, stereo: bool) -> "TwistConfig":
-        """The settings left to the sensor ("auto") made concrete. Measured on the synthetic arms: depth from
-        stereo disparity is noisier along the viewing rays than RGB-D depth and spatially correlated, so the
-        joint fit beats the 3D one there (rate RMSE 1.8 -> 0.7 deg/frame) but on RGB-D it drifts (3 s without
-        twist: 4.1 deg against 2.0)."""
-        return replace(self, fit_space=self.fit_space if self.fit_space != "auto" else ("joint" if stereo else "3d"))
+        """The settings left to the sensor ("auto") made concrete: the joint fit on both sensors. Measured on the
+        synthetic arms: on stereo it beats the 3D fit by far (rate RMSE 1.8 -> 0.7 deg/frame, session 2); on
+        RGB-D it drifted without keyframes (3 s without twist: 4.1 deg against 2.0), and with keyframes and
+        symmetric Lucas-Kanade windows it is the better one there too (docs/benchmarks.md, session 5)."""
+        return replace(self, fit_space=self.fit_space if self.fit_space != "auto" else "joint")
 
 
 @dataclass(frozen=True)

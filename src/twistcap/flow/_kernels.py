@@ -476,7 +476,8 @@ def _cubic_row_at(img, x, y):
 
 
 @njit(cache=True, fastmath=_FAST)
-def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok):
+def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok,
+              symmetric):
     """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``)."""
     H, W = T.shape[0], T.shape[1]
     n_max = (2 * half + 1) ** 2
@@ -508,6 +509,15 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                 ez = points_a[y, x, 2] - pz0
                 if not ex * ex + ey * ey + ez * ez <= radius * radius:
                     continue
+                if symmetric:  # and its mirror image through the centre
+                    y2, x2 = v - dyi, u - dxi
+                    if y2 < 0 or y2 >= H or x2 < 0 or x2 >= W:
+                        continue
+                    ex = points_a[y2, x2, 0] - px0
+                    ey = points_a[y2, x2, 1] - py0
+                    ez = points_a[y2, x2, 2] - pz0
+                    if not ex * ex + ey * ey + ez * ez <= radius * radius:
+                        continue
                 t[n] = T[y, x]
                 g0[n] = gx[y, x]
                 g1[n] = gy[y, x]

@@ -56,10 +56,20 @@ def _cubic_row(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.ndarray, starts: np.ndarray,
                         initial: np.ndarray, half: int, radius_m: float, iterations: int = 15,
-                        eps: float = 0.005, min_eigenvalue: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+                        eps: float = 0.005, min_eigenvalue: float = 1e-3, symmetric: bool = False
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """Refine ``initial`` (M, 2) positions in ``image`` of the windows around integer ``starts`` (M, 2) of
     ``template``. Returns (positions (M, 2), ok (M,)); not ok when fewer than 12 same-surface pixels, or
-    when the smaller eigenvalue of the (per-pixel averaged) normal matrix is below ``min_eigenvalue``."""
+    when the smaller eigenvalue of the (per-pixel averaged) normal matrix is below ``min_eigenvalue``.
+
+    ``symmetric``: a window pixel is used only when its mirror image through the centre is on the same
+    surface too. A window measures one translation for a motion that varies across it; with the plain
+    surface mask a window at a limb's flank is cut on its outer side, so the texture that drives the fit
+    lies inward, where a twisting limb's image moves more, and the flank reads the inner motion. Measured on
+    the accepted flows of the synthetic benchmark motions (1 Hz twist, Qualisys walk): the twist's share of
+    the image motion (what an affine motion does not explain) is read 11-20 % short with the plain mask and
+    within 4 % with the symmetric one; at the fastest twist (14 deg/frame) 38 % and 24 % short, the rest being
+    the window's average over the curved motion profile."""
     T = template.astype(np.float32)
     I = image.astype(np.float32)
     gx, gy = gradients(T)
@@ -76,6 +86,8 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
         xs, ys = np.clip(xs, 0, W - 1), np.clip(ys, 0, H - 1)
         d3 = np.linalg.norm(points_a[ys, xs].astype(np.float64) - points_a[v, u].astype(np.float64), axis=1)
         m = inside & (d3 <= radius_m)
+        if symmetric:  # dx, dy run over a square centred on 0: the reversed order is the mirror image
+            m &= m[::-1]
         n = int(m.sum())
         if n < 12:
             continue

@@ -250,7 +250,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     status = np.zeros(len(sel), dtype=np.bool_)
     K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
-                refined, status)
+                refined, status, _symmetric(ff_a, config))
     p1 = np.where(status[:, None], refined, end_uv[sel])
     if config.lk_back_check == "masked" and pred_uv is not None:
         # The masked tracker started where the predicted motion puts the start: it knows neither the start
@@ -267,6 +267,14 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     out[sel[trust]] = p1[trust]
     ok[sel[trust]] = True
     return out, ok, edge
+
+
+def _symmetric(ff: FlowFrame, config: FlowConfig) -> bool:
+    """Whether Lucas-Kanade windows are masked symmetrically: ``lk_mask``, with "auto" symmetric on RGB-D and
+    not on stereo. Measured (session 5): the symmetric mask reads the twist's image motion right on both
+    sensors, but on stereo it made the left arm's rate worse on every motion (0.53/0.64/0.35 -> 0.55/0.70/0.39
+    deg/frame) while the right arm gained at 1 Hz only; the depth maps' holes leave fewer mirrored pairs."""
+    return config.lk_mask == "symmetric" or (config.lk_mask == "auto" and ff.stereo_q is None)
 
 
 def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np.ndarray, half: int,
@@ -287,7 +295,7 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     back = np.empty((len(ends), 2))
     ok = np.zeros(len(ends), dtype=np.bool_)
     K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
-                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok)
+                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config))
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
     return back + (ends - anchor), ok & inside & known
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import axis_angle_matrix, swing_twist_angle
+from ._joint import normal_equations as normal_equations_kernel
 
 
 @dataclass(frozen=True)
@@ -172,35 +173,28 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     n = len(start)
     ws = w * _relative_precision(start_sigma, n)  # per-flow depth weights
     we = w * _relative_precision(end_sigma, n)
-    B = np.stack([a, b, we[:, None] * ray], axis=1)  # (N, 3, 3) residual directions of the end
-    H = None
+    B = np.ascontiguousarray(np.stack([a, b, we[:, None] * ray], axis=1))  # (N, 3, 3) residual directions, end
+    end = np.ascontiguousarray(end, dtype=np.float64)
+    H, rhs = np.zeros((6, 6)), np.zeros(6)
+    r, Jtg, gtr, gg = np.zeros((n, 4)), np.zeros((n, 6)), np.zeros(n), np.zeros(n)
+    solved = False
     for it in range(iterations + 1):
-        X = s[:, None] * d
-        RX = X @ R.T
-        # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted).
-        r = np.concatenate([(ws * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
-        resid = np.linalg.norm(r, axis=1)
+        # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted);
+        # the normal equations for (rotation, translation) with each flow's own s_i eliminated (Schur). The last
+        # pass only re-selects the inliers: H stays the one of the last step taken (for the standard error).
+        last = it == iterations
+        normal_equations_kernel(d, s, s_meas, R, t, end, B, ws, inliers, not last, H, rhs, r, Jtg, gtr, gg)
         if it > 0:
+            resid = np.linalg.norm(r, axis=1)
             scale = 1.4826 * float(np.median(resid[inliers]))
             new = resid <= max(config.inlier_m, config.inlier_sigma * scale)
-            if new.sum() >= config.min_flows:
+            if new.sum() >= config.min_flows and not np.array_equal(new, inliers):
                 inliers = new
-        if it == iterations:
+                if not last:
+                    normal_equations_kernel(d, s, s_meas, R, t, end, B, ws, inliers, True, H, rhs, r, Jtg, gtr, gg)
+        if last:
             break
-        # Jacobians: Jg for (rotation, translation), g for the flow's own s_i; eliminate the s_i (Schur).
-        Jg = np.zeros((n, 4, 6))
-        Jg[:, 1:, :3] = B @ _skew_minus(RX)
-        Jg[:, 1:, 3:] = B
-        g = np.zeros((n, 4))
-        g[:, 0] = ws
-        g[:, 1:] = np.einsum("nij,nj->ni", B, d @ R.T)
-        m = inliers
-        gg = np.sum(g * g, axis=1)
-        Jtg = np.einsum("nki,nk->ni", Jg, g)  # (n, 6)
-        Jtr = np.einsum("nki,nk->ni", Jg, r)
-        gtr = np.sum(g * r, axis=1)
-        H = np.einsum("nki,nkj->ij", Jg[m], Jg[m]) - np.einsum("ni,nj->ij", Jtg[m] / gg[m, None], Jtg[m])
-        rhs = Jtr[m].sum(axis=0) - (Jtg[m] * (gtr[m] / gg[m])[:, None]).sum(axis=0)
+        solved = True
         try:
             delta = -np.linalg.solve(H, rhs)
         except np.linalg.LinAlgError:
@@ -211,7 +205,7 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
             R = axis_angle_matrix(delta[:3] / angle, angle) @ R
         t = t + delta[3:]
     stderr = float("nan")
-    if H is not None:
+    if solved:
         sigma2 = float(np.sum(r[inliers] ** 2)) / max(3 * int(inliers.sum()) - 6, 1)
         try:
             cov = np.linalg.inv(H) * sigma2
@@ -219,6 +213,30 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
         except np.linalg.LinAlgError:
             pass
     return R, t, inliers, stderr
+
+
+def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers):
+    """NumPy reference of the joint fit's Gauss-Newton step (``_joint.normal_equations`` is its numba twin):
+    residuals r (N, 4) and, with each flow's own unknown s_i eliminated, H (6, 6) and rhs (6,) over the inliers,
+    plus the per-flow Jtg (N, 6), gtr (N,), gg (N,) that update the s_i. Returns (H, rhs, r, Jtg, gtr, gg)."""
+    X = s[:, None] * d
+    RX = X @ R.T
+    r = np.concatenate([(ws * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
+    n = len(d)
+    Jg = np.zeros((n, 4, 6))  # for (rotation, translation)
+    Jg[:, 1:, :3] = B @ _skew_minus(RX)
+    Jg[:, 1:, 3:] = B
+    g = np.zeros((n, 4))  # for the flow's own s_i
+    g[:, 0] = ws
+    g[:, 1:] = np.einsum("nij,nj->ni", B, d @ R.T)
+    m = inliers
+    gg = np.sum(g * g, axis=1)
+    Jtg = np.einsum("nki,nk->ni", Jg, g)
+    Jtr = np.einsum("nki,nk->ni", Jg, r)
+    gtr = np.sum(g * r, axis=1)
+    H = np.einsum("nki,nkj->ij", Jg[m], Jg[m]) - np.einsum("ni,nj->ij", Jtg[m] / gg[m, None], Jtg[m])
+    rhs = Jtr[m].sum(axis=0) - (Jtg[m] * (gtr[m] / gg[m])[:, None]).sum(axis=0)
+    return H, rhs, r, Jtg, gtr, gg
 
 
 def _twist_stderr(P: np.ndarray, Q: np.ndarray, R: np.ndarray, t: np.ndarray, axis: np.ndarray) -> float:

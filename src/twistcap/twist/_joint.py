@@ -1,0 +1,57 @@
+"""numba kernel of the joint fit's Gauss-Newton step, the twin of :func:`twistcap.twist.estimate.normal_equations`
+(checked by tests/test_twist.py): one pass over the flows instead of a dozen (N, 4, 6) NumPy temporaries. The
+joint fit runs twice per link and frame."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, r, Jtg, gtr, gg):
+    """Fill, for every flow, r (N, 4), Jtg (N, 6), gtr (N,), gg (N,) and, if ``assemble``, H (6, 6) and rhs (6,)
+    summed over the inliers.
+
+    Per flow the residuals are r = [ws (s - s_meas), B (R s d + t - end)]; the Jacobian for (rotation,
+    translation) has rows [0; B [-(R X)]x, B], the flow's own unknown s the column g = [ws; B R d], and s is
+    eliminated (Schur complement).
+    """
+    n = d.shape[0]
+    if assemble:
+        H[:] = 0.0
+        rhs[:] = 0.0
+    J = np.zeros((4, 6))
+    g = np.zeros(4)
+    for i in range(n):
+        X0, X1, X2 = s[i] * d[i, 0], s[i] * d[i, 1], s[i] * d[i, 2]
+        P0 = R[0, 0] * X0 + R[0, 1] * X1 + R[0, 2] * X2  # R X
+        P1 = R[1, 0] * X0 + R[1, 1] * X1 + R[1, 2] * X2
+        P2 = R[2, 0] * X0 + R[2, 1] * X1 + R[2, 2] * X2
+        e0, e1, e2 = P0 + t[0] - end[i, 0], P1 + t[1] - end[i, 1], P2 + t[2] - end[i, 2]
+        Rd0 = R[0, 0] * d[i, 0] + R[0, 1] * d[i, 1] + R[0, 2] * d[i, 2]
+        Rd1 = R[1, 0] * d[i, 0] + R[1, 1] * d[i, 1] + R[1, 2] * d[i, 2]
+        Rd2 = R[2, 0] * d[i, 0] + R[2, 1] * d[i, 1] + R[2, 2] * d[i, 2]
+        r[i, 0] = ws[i] * (s[i] - s_meas[i])
+        g[0] = ws[i]
+        for j in range(3):
+            b0, b1, b2 = B[i, j, 0], B[i, j, 1], B[i, j, 2]
+            r[i, j + 1] = b0 * e0 + b1 * e1 + b2 * e2
+            g[j + 1] = b0 * Rd0 + b1 * Rd1 + b2 * Rd2
+            # b^T (-[P]x): the columns of -[P]x are (0, -P2, P1), (P2, 0, -P0), (-P1, P0, 0)
+            J[j + 1, 0] = -b1 * P2 + b2 * P1
+            J[j + 1, 1] = b0 * P2 - b2 * P0
+            J[j + 1, 2] = -b0 * P1 + b1 * P0
+            J[j + 1, 3], J[j + 1, 4], J[j + 1, 5] = b0, b1, b2
+        ggi = g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + g[3] * g[3]
+        gri = g[0] * r[i, 0] + g[1] * r[i, 1] + g[2] * r[i, 2] + g[3] * r[i, 3]
+        gg[i], gtr[i] = ggi, gri
+        for k in range(6):
+            Jtg[i, k] = J[1, k] * g[1] + J[2, k] * g[2] + J[3, k] * g[3]
+        if not (assemble and inliers[i]):
+            continue
+        for k in range(6):
+            jr = J[1, k] * r[i, 1] + J[2, k] * r[i, 2] + J[3, k] * r[i, 3]
+            rhs[k] += jr - Jtg[i, k] * gri / ggi
+            for m in range(6):
+                H[k, m] += J[1, k] * J[1, m] + J[2, k] * J[2, m] + J[3, k] * J[3, m] - Jtg[i, k] * Jtg[i, m] / ggi
