@@ -180,6 +180,10 @@ def test_joint_fit_kernel_matches_numpy_reference(rng):
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
     assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("joint", "joint")
+    from twistcap.config import FlowConfig
+
+    assert (FlowConfig().lk_mask_for(False), FlowConfig().lk_mask_for(True)) == ("symmetric", "surface")
+    assert FlowConfig(lk_mask="surface").lk_mask_for(False) == "surface"
     assert TwistConfig(fit_space="3d").for_sensor(True).fit_space == "3d"
     with pytest.raises(Exception, match="twist.frame_gap"):
         TwistConfig(frame_gap=0)

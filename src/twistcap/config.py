@@ -259,6 +259,13 @@ class FlowConfig:
         if not 0 < self.ratio <= 1:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
 
+    def lk_mask_for(self, stereo: bool) -> str:
+        """``lk_mask`` made concrete: "auto" is symmetric on RGB-D and the plain surface mask on stereo (measured,
+        session 5: on stereo the symmetric mask made the left arm's rate worse on every motion, 0.53/0.64/0.35 ->
+        0.55/0.70/0.39 deg/frame, and helped the right arm at 1 Hz only; the depth maps' holes leave fewer
+        mirrored pairs)."""
+        return self.lk_mask if self.lk_mask != "auto" else ("surface" if stereo else "symmetric")
+
 
 # --- stereo ---------------------------------------------------------------------------------------------
 

@@ -202,7 +202,8 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
         session["twist_for_sensor"] = {"sensor": "stereo" if stereo else "rgbd",
                                        "fit_space": links[0].config.fit_space if links else None,
                                        "frame_gap": links[0].config.frame_gap if links else None,
-                                       "keyframe_max_deg": links[0].config.keyframe_max_deg if links else None}
+                                       "keyframe_max_deg": links[0].config.keyframe_max_deg if links else None,
+                                       "lk_mask": config.flow.lk_mask_for(stereo)}
         write_session(out / "session.json", session)
     return session
 

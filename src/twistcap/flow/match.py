@@ -270,11 +270,8 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
 
 
 def _symmetric(ff: FlowFrame, config: FlowConfig) -> bool:
-    """Whether Lucas-Kanade windows are masked symmetrically: ``lk_mask``, with "auto" symmetric on RGB-D and
-    not on stereo. Measured (session 5): the symmetric mask reads the twist's image motion right on both
-    sensors, but on stereo it made the left arm's rate worse on every motion (0.53/0.64/0.35 -> 0.55/0.70/0.39
-    deg/frame) while the right arm gained at 1 Hz only; the depth maps' holes leave fewer mirrored pairs."""
-    return config.lk_mask == "symmetric" or (config.lk_mask == "auto" and ff.stereo_q is None)
+    """Whether Lucas-Kanade windows are masked symmetrically (``FlowConfig.lk_mask_for`` the frame's sensor)."""
+    return config.lk_mask_for(ff.stereo_q is not None) == "symmetric"
 
 
 def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np.ndarray, half: int,
