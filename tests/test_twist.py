@@ -177,6 +177,32 @@ def test_joint_fit_kernel_matches_numpy_reference(rng):
     np.testing.assert_array_equal(H, H_before)
 
 
+def test_limb_axis_from_surface_normals_ignores_the_outline(rng):
+    """The axis is what the surface normals are perpendicular to: a tapered limb (a cone) seen on one side,
+    with a lopsided selection (a wedge cut out at one end, as the marker exclusion does), noisy normals. The
+    principal direction of the points tilts with the outline; the normals' null direction does not."""
+    from twistcap.twist.tracker import surface_axis
+
+    true_axis = normalize(np.array([1.0, 0.15, 0.1]))
+    u = normalize(np.cross(true_axis, [0.0, 0.0, 1.0]))
+    w = np.cross(true_axis, u)
+    s = rng.uniform(0.0, 0.26, 3000)
+    phi = rng.uniform(-1.4, 1.4, 3000)
+    keep = ~((s > 0.2) & (phi > 0))  # the lopsided outline
+    s, phi = s[keep], phi[keep]
+    radius, slope = 0.045 - 0.06 * s, 0.06  # 4.5 cm at the elbow to 2.9 cm at the wrist
+    radial = np.cos(phi)[:, None] * -w + np.sin(phi)[:, None] * u
+    points = s[:, None] * true_axis + radius[:, None] * radial
+    normals = normalize(radial + slope * true_axis + rng.normal(0, 0.03, radial.shape))
+    marker_axis = normalize(true_axis + [0.0, 0.08, 0.0])  # the skin markers' line, ~5 deg off
+    axis = surface_axis(normals, marker_axis)
+    assert np.degrees(np.arccos(min(1.0, axis @ true_axis))) < 0.3
+    d = points - points.mean(axis=0)
+    pca = np.linalg.eigh(d.T @ d)[1][:, -1]
+    assert np.degrees(np.arccos(min(1.0, abs(pca @ true_axis)))) > 1.0  # what the old estimate did
+    assert np.array_equal(surface_axis(normals[:10], marker_axis), marker_axis)  # too few: the markers
+
+
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
     assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("joint", "joint")

@@ -18,13 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import LinkSpec, SessionConfig
+from ..flow import _kernels as K
 from ..flow import hch_flow, sample_markers
 from ..flow.hch import FlowFrame
 from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..types import CameraModel, Flow3D, MarkerObservation
 from .estimate import fit_twist, vote
 from .link import link_frame, link_motion
-from .select import link_region, region_bbox
+from .select import link_region
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 
@@ -83,10 +84,13 @@ class LinkTwist:
         key = ff.index
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
-            box = region_bbox(ends[0], ends[1], self.camera, self.config)  # the mask lies inside it
-            u0, u1, v0, v1 = box if box is not None else (0, 0, 0, 0)
-            axis = surface_axis(ff.points[v0:v1, u0:u1], mask[v0:v1, u0:u1], normalize(ends[1] - ends[0]))
-            self._samples[key] = (sample_markers(ff, mask, self.flow_config), axis)
+            markers = sample_markers(ff, mask, self.flow_config)
+            hc = self.flow_config.hch
+            planes = np.empty((len(markers), 6))
+            K.fit_planes(ff.points, ff.fx, markers[:, 0].astype(np.int64), markers[:, 1].astype(np.int64),
+                         hc.radius_m, hc.min_points, planes)
+            axis = surface_axis(planes[:, 3:], normalize(ends[1] - ends[0]))
+            self._samples[key] = (markers, axis)
             keep = self.keyframe[0].index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
                 self._samples.pop(next(k for k in self._samples if k != keep))
@@ -257,20 +261,24 @@ def _swing(ends_a, ends_b) -> float:
     return math.acos(float(np.clip(cos, -1.0, 1.0)))
 
 
-def surface_axis(points: np.ndarray, mask: np.ndarray, marker_axis: np.ndarray, min_points: int = 200) -> np.ndarray:
-    """The limb's long axis: the principal direction of its selected surface points (sign of the marker line).
+def surface_axis(normals: np.ndarray, marker_axis: np.ndarray, min_normals: int = 30) -> np.ndarray:
+    """The limb's long axis: the direction along which its surface normals (N, 3) do not vary (the smallest
+    eigenvector of their covariance: a cylinder's normals are all perpendicular to its axis, a tapered limb's
+    all make the same angle with it), with the sign of the marker line.
 
     Markers sit a few centimetres off the axis at different offsets, so the line through them is tilted by a
-    few degrees; when the limb swings, a twist measured about that tilted line picks up a share of the swing
-    (measured: 0.26 deg/frame with exact flows on a walking arm, 0.17 about this axis).
+    few degrees (4.8-5.6 deg across the image on the benchmark arms), and when the limb swings a twist measured
+    about a tilted line picks up a share of the swing. Until session 5 the axis was the principal direction of
+    the selected surface points, which tilts with the outline of the selection (the hand, the marker
+    exclusions): on the Qualisys walk 2.4 +- 2.8 / 2.6 +- 1.3 deg off across the image (L/R), against 0.8 +- 0.8 /
+    -0.3 +- 0.4 from the normals (left arm's 1-s window 5.0 -> 3.4 deg).
     """
-    p = points[mask]
-    p = p[np.isfinite(p).all(axis=1)].astype(np.float64)
-    if len(p) < min_points:
+    n = normals[np.isfinite(normals).all(axis=1)]
+    if len(n) < min_normals:
         return marker_axis
-    d = p - p.mean(axis=0)
-    axis = np.linalg.eigh(d.T @ d)[1][:, -1]  # the scatter matrix's largest eigenvector (an SVD of d, cheaper)
-    if abs(axis @ marker_axis) < np.cos(np.radians(20.0)):  # not elongated along the link: keep the markers
+    d = n - n.mean(axis=0)
+    axis = np.linalg.eigh(d.T @ d)[1][:, 0]
+    if abs(axis @ marker_axis) < np.cos(np.radians(20.0)):  # not a limb along the link: keep the markers
         return marker_axis
     return axis * np.sign(axis @ marker_axis)
 
