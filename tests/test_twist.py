@@ -154,7 +154,7 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
 def test_joint_fit_kernel_matches_numpy_reference(rng):
     """The numba Gauss-Newton step of the joint fit is the twin of the NumPy one: same residuals, same reduced
     normal equations over the inliers, same per-flow terms (random flows, a motion away from identity)."""
-    from twistcap.twist._joint import normal_equations as kernel
+    from twistcap.twist._kernels import normal_equations as kernel
     from twistcap.twist.estimate import normal_equations
 
     n = 60

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import axis_angle_matrix, swing_twist_angle
-from ._joint import normal_equations as normal_equations_kernel
+from ._kernels import normal_equations as normal_equations_kernel
 
 
 @dataclass(frozen=True)
@@ -216,7 +216,7 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
 
 
 def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers):
-    """NumPy reference of the joint fit's Gauss-Newton step (``_joint.normal_equations`` is its numba twin):
+    """NumPy reference of the joint fit's Gauss-Newton step (``_kernels.normal_equations`` is its numba twin):
     residuals r (N, 4) and, with each flow's own unknown s_i eliminated, H (6, 6) and rhs (6,) over the inliers,
     plus the per-flow Jtg (N, 6), gtr (N,), gg (N,) that update the s_i. Returns (H, rhs, r, Jtg, gtr, gg)."""
     X = s[:, None] * d
