@@ -475,6 +475,15 @@ def _cubic_row_at(img, x, y):
     return r0 * (1.0 - fy) + r1 * fy
 
 
+@njit(cache=True, fastmath=_FAST, inline="always")
+def _same_surface(points, y, x, px, py, pz, radius):
+    """Pixel (x, y) is inside the image and its point within ``radius`` (3D) of (px, py, pz)."""
+    if y < 0 or y >= points.shape[0] or x < 0 or x >= points.shape[1]:
+        return False
+    ex, ey, ez = points[y, x, 0] - px, points[y, x, 1] - py, points[y, x, 2] - pz
+    return ex * ex + ey * ey + ez * ez <= radius * radius
+
+
 @njit(cache=True, fastmath=_FAST)
 def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok,
               symmetric):
@@ -504,20 +513,10 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                 x = u + dxi
                 if x < 0 or x >= W:
                     continue
-                ex = points_a[y, x, 0] - px0
-                ey = points_a[y, x, 1] - py0
-                ez = points_a[y, x, 2] - pz0
-                if not ex * ex + ey * ey + ez * ez <= radius * radius:
+                if not _same_surface(points_a, y, x, px0, py0, pz0, radius):
                     continue
-                if symmetric:  # and its mirror image through the centre
-                    y2, x2 = v - dyi, u - dxi
-                    if y2 < 0 or y2 >= H or x2 < 0 or x2 >= W:
-                        continue
-                    ex = points_a[y2, x2, 0] - px0
-                    ey = points_a[y2, x2, 1] - py0
-                    ez = points_a[y2, x2, 2] - pz0
-                    if not ex * ex + ey * ey + ez * ez <= radius * radius:
-                        continue
+                if symmetric and not _same_surface(points_a, v - dyi, u - dxi, px0, py0, pz0, radius):
+                    continue  # its mirror image through the centre must be on the surface too
                 t[n] = T[y, x]
                 g0[n] = gx[y, x]
                 g1[n] = gy[y, x]
