@@ -211,6 +211,7 @@ def test_twist_settings_left_to_the_sensor():
     assert (FlowConfig().lk_mask_for(False), FlowConfig().lk_mask_for(True)) == ("symmetric", "surface")
     assert FlowConfig(lk_mask="surface").lk_mask_for(False) == "surface"
     assert TwistConfig(fit_space="3d").for_sensor(True).fit_space == "3d"
+    assert auto.for_sensor(False, refined_positions=False).fit_space == "3d"  # HCH-only flows
     with pytest.raises(Exception, match="twist.frame_gap"):
         TwistConfig(frame_gap=0)
     with pytest.raises(Exception, match="twist.keyframe_max_deg"):

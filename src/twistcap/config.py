@@ -344,12 +344,17 @@ class TwistConfig:
         if not 0 <= self.keyframe_max_deg <= 90:
             raise InputError(f"twist.keyframe_max_deg: must be 0 (off) to 90, got {self.keyframe_max_deg}")
 
-    def for_sensor(self, stereo: bool) -> "TwistConfig":
-        """The settings left to the sensor ("auto") made concrete: the joint fit on both sensors. Measured on the
-        synthetic arms: on stereo it beats the 3D fit by far (rate RMSE 1.8 -> 0.7 deg/frame, session 2); on
-        RGB-D it drifted without keyframes (3 s without twist: 4.1 deg against 2.0), and with keyframes and
-        symmetric Lucas-Kanade windows it is the better one there too (docs/benchmarks.md, session 5)."""
-        return replace(self, fit_space=self.fit_space if self.fit_space != "auto" else "joint")
+    def for_sensor(self, stereo: bool, refined_positions: bool = True) -> "TwistConfig":
+        """The settings left to the sensor ("auto") made concrete: the joint fit on both sensors when the flows'
+        image positions are refined below the pixel (``flow.refine = "lk"``), else the 3D fit. Measured on the
+        synthetic arms: on stereo the joint fit beats the 3D one by far (rate RMSE 1.8 -> 0.7 deg/frame, session
+        2); on RGB-D it drifted without keyframes (3 s without twist: 4.1 deg against 2.0), and with keyframes
+        and symmetric Lucas-Kanade windows it is the better one there too (docs/benchmarks.md, session 5). It
+        leans on the image positions, so with HCH-only flows (three times less precise) it is worse (plain
+        sleeve, HCH only: R 14.3 deg/frame against 7.0)."""
+        if self.fit_space != "auto":
+            return self
+        return replace(self, fit_space="joint" if refined_positions else "3d")
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ class LinkTwist:
     def __init__(self, link: LinkSpec, session: SessionConfig, camera: CameraModel, *, stereo: bool = False) -> None:
         self.link = link
         self.others = [(o.from_, o.to) for o in session.link if o.name != link.name]
-        self.config = session.twist.for_sensor(stereo)
+        self.config = session.twist.for_sensor(stereo, refined_positions=session.flow.refine == "lk")
         self.flow_config = session.flow
         self.camera = camera
         self.rate = 0.0  # radians per frame, filtered
