@@ -334,6 +334,15 @@ def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weigh
     return score
 
 
+def surface_normals(ff: FlowFrame, pixels: np.ndarray, hc) -> np.ndarray:
+    """Unit normals (M, 3) of the surface at integer ``pixels`` (M, 2): the planes of their HCH neighbourhoods
+    (``hc`` the HCHConfig), towards the camera; NaN where a neighbourhood has too few points."""
+    planes = np.empty((len(pixels), 6))
+    K.fit_planes(ff.points, ff.fx, pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64), hc.radius_m,
+                 hc.min_points, planes)
+    return planes[:, 3:]
+
+
 def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.ndarray:
     """Invisible markers in ``mask`` (H, W) bool: textured points at least ``spacing_px`` apart (one per grid
     cell, best score first), at most ``max_markers``. Returns (M, 2) int (u, v)."""

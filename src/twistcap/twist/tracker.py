@@ -18,8 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import LinkSpec, SessionConfig
-from ..flow import _kernels as K
-from ..flow import hch_flow, sample_markers
+from ..flow import hch_flow, sample_markers, surface_normals
 from ..flow.hch import FlowFrame
 from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..types import CameraModel, Flow3D, MarkerObservation
@@ -85,11 +84,8 @@ class LinkTwist:
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
             markers = sample_markers(ff, mask, self.flow_config)
-            hc = self.flow_config.hch
-            planes = np.empty((len(markers), 6))
-            K.fit_planes(ff.points, ff.fx, markers[:, 0].astype(np.int64), markers[:, 1].astype(np.int64),
-                         hc.radius_m, hc.min_points, planes)
-            axis = surface_axis(planes[:, 3:], normalize(ends[1] - ends[0]))
+            normals = surface_normals(ff, markers, self.flow_config.hch)
+            axis = surface_axis(normals, normalize(ends[1] - ends[0]))
             self._samples[key] = (markers, axis)
             keep = self.keyframe[0].index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
