@@ -119,7 +119,7 @@ def main() -> int:
                                                          "flow.lk_back_check": "pyramid"}) if not SETTINGS else ("defaults", {})
     fps, sessions = {measured: [], base_name: []}, []
     for _ in range(3):
-        for name, extra, own in ((measured, {}, True), (base_name, base_extra, not SETTINGS)):
+        for name, extra, own in ((measured, {}, True), (base_name, base_extra, False)):
             sess = run_one("twist 0.6 Hz", path, "fit", extra, settings=own)["session"]
             fps[name].append(sess["timing"]["frames_per_second"])
             if name == measured:

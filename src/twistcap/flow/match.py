@@ -334,13 +334,12 @@ def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weigh
     return score
 
 
-def surface_normals(ff: FlowFrame, pixels: np.ndarray, hc) -> np.ndarray:
-    """Unit normals (M, 3) of the surface at integer ``pixels`` (M, 2): the planes of their HCH neighbourhoods
-    (``hc`` the HCHConfig), towards the camera; NaN where a neighbourhood has too few points."""
-    planes = np.empty((len(pixels), 6))
-    K.fit_planes(ff.points, ff.fx, pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64), hc.radius_m,
-                 hc.min_points, planes)
-    return planes[:, 3:]
+def surface_normals(ff: FlowFrame, pixels: np.ndarray) -> np.ndarray:
+    """Unit normals (M, 3) of the surface at integer ``pixels`` (M, 2), towards the camera: the planes of their
+    HCH neighbourhoods, NaN where there is no descriptor. They come with the descriptors, which stay cached in
+    ``ff`` for the match that starts from these pixels."""
+    slots = describe_pixels(ff, pixels)
+    return np.where(ff.cache.ok[slots, None], ff.cache.planes[slots, 3:], np.nan)
 
 
 def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.ndarray:

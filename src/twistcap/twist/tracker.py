@@ -84,7 +84,7 @@ class LinkTwist:
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
             markers = sample_markers(ff, mask, self.flow_config)
-            normals = surface_normals(ff, markers, self.flow_config.hch)
+            normals = surface_normals(ff, markers)
             axis = surface_axis(normals, normalize(ends[1] - ends[0]))
             self._samples[key] = (markers, axis)
             keep = self.keyframe[0].index if self.keyframe is not None else None
