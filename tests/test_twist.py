@@ -203,6 +203,44 @@ def test_limb_axis_from_surface_normals_ignores_the_outline(rng):
     assert np.array_equal(surface_axis(normals[:10], marker_axis), marker_axis)  # too few: the markers
 
 
+def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_it(rng):
+    """A forearm lying against the torso: the visible half of a tapered elliptic cylinder (36 x 28 mm, turned
+    and tilted), and beside it as many points of a torso-like surface (curving gently, normals towards the
+    camera), all within the link's selection box. Noisy points and normals, as the HCH planes give them. The
+    limb's normal lines meet at its axis, the torso's do not."""
+    from twistcap.twist.select import limb_surface as on_limb
+
+    axis = normalize(np.array([1.0, 0.1, 0.15]))
+    u = normalize(np.cross(axis, [0.0, 0.0, 1.0]))
+    w = np.cross(axis, u)  # away from the camera
+    centre = np.array([0.0, 0.0, 1.3])
+    s = rng.uniform(-0.1, 0.1, 300)
+    phi = rng.uniform(-1.5, 1.5, 300)  # 0: facing the camera
+    turn = 0.7  # the ellipse's axes are not the camera's
+    a, b = 0.036 * (1 - 0.8 * s), 0.028 * (1 - 0.8 * s)  # tapering towards the wrist
+    ca, sa = np.cos(phi + turn), np.sin(phi + turn)
+    ex, ey = a * sa, -b * ca  # ellipse point in its own axes, then turned back by ``turn``
+    px, py = ex * np.cos(-turn) - ey * np.sin(-turn), ex * np.sin(-turn) + ey * np.cos(-turn)
+    nx, ny = sa / a, -ca / b
+    qx, qy = nx * np.cos(-turn) - ny * np.sin(-turn), nx * np.sin(-turn) + ny * np.cos(-turn)
+    limb = centre + s[:, None] * axis + px[:, None] * u + py[:, None] * w
+    limb_n = normalize(qx[:, None] * u + qy[:, None] * w)
+    t = rng.uniform(0.04, 0.12, 300)  # the torso: beside the limb, at its depth, bulging a little
+    torso = centre + rng.uniform(-0.1, 0.1, 300)[:, None] * axis + t[:, None] * u + (0.01 - 0.3 * (t - 0.08) ** 2)[:, None] * w
+    torso_n = normalize(-w + 0.6 * (t - 0.08)[:, None] * u + 0.2 * u)
+    points = np.concatenate([limb, torso]) + rng.normal(0, 0.0007, (600, 3))
+    normals = normalize(np.concatenate([limb_n, torso_n]) + rng.normal(0, 0.03, (600, 3)))
+    keep, on_axis = on_limb(points, normals, axis, 0.010)
+    assert keep[:300].mean() > 0.95
+    assert keep[300:].mean() < 0.05
+    off = on_axis - centre
+    assert np.linalg.norm(off - (off @ axis) * axis) < 0.006
+    # Without a limb there is no axis to find: a flat patch's normal lines are parallel.
+    flat = centre + rng.uniform(-0.1, 0.1, (200, 1)) * axis + rng.uniform(-0.05, 0.05, (200, 1)) * u
+    keep, on_axis = on_limb(flat, normalize(np.tile(-w, (200, 1)) + rng.normal(0, 0.03, (200, 3))), axis, 0.010)
+    assert np.isnan(on_axis).all() and keep.all()  # ... and nothing better is known: all kept
+
+
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
     assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("joint", "joint")
@@ -309,3 +347,31 @@ def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
     # measured: 4.5 deg (both forearms' largest |twist| added) against 7.9
     assert drift["keyframes"] < 0.75 * drift["frame to frame"]
     assert drift["keyframes"] < 6.0
+
+
+def test_window_error_counts_a_missed_increment(tmp_path):
+    """The 1-s window error is the change of the reported cumulative twist against the truth's: a frame without
+    a rate (too few flows) costs the increment it missed; windows with more than 5 % of such frames are not
+    scored."""
+    from types import SimpleNamespace
+
+    from twistcap.evaluation import score_twist
+
+    fps, T = 30.0, 91
+    true = np.full(T, 2.0)
+    true[0] = 0.0
+    rate = true.copy()
+    rate[20] = np.nan  # one gap in the windows from frames 1 and 16 (1 of 30 frames: scored)
+    rate[70:73] = np.nan  # three in those from 46 and 61 (10 %: not scored)
+    twist = np.nancumsum(np.nan_to_num(rate))
+    with open(tmp_path / "twist.csv", "w") as f:
+        f.write("frame,time_s,link,direction,twist_rate_deg_per_frame,twist_deg,n_flows,confidence\n")
+        for t in range(T):
+            r = "" if not np.isfinite(rate[t]) or t == 0 else f"{rate[t]:.4f}"
+            f.write(f"{t},{t / fps:.6f},L_FOREARM,1,{r},{twist[t]:.4f},{0 if not r else 100},0.5\n")
+    truth = SimpleNamespace(fps=fps, twist_increments_deg={"L_FOREARM": true})
+    s = score_twist(tmp_path, truth)["L_FOREARM"]
+    # windows of 30 frames start at frames 1, 16, 31, 46, 61 (half a window apart)
+    assert s["windows"] == 3
+    assert s["window_error_median_deg"] == pytest.approx(2.0, abs=1e-3)  # 1 and 16 miss 2 deg, 31 nothing
+    assert s["rate_rmse_deg"] == pytest.approx(0.0, abs=1e-3)

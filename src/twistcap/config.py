@@ -316,7 +316,11 @@ class TwistConfig:
     #                              behind markers of 2 cm radius, its silhouette no farther (torso, background)
     max_in_front_m: float = 0.015  # ... at most this far in front of it (another limb passing in front)
     max_lateral_m: float = 0.055  # ... and at most this far to either side of it (a limb radius and a margin)
-    min_flows: int = 20  # fewer accepted flows: the rate is not estimated
+    limb_tolerance_m: float = 0.010  # ... and only points whose normal lines pass this close to a common limb
+    #                     axis (twist.select.limb_surface: drops the torso beside a forearm); 0: off
+    limb_radius_m: tuple[float, float] = (0.015, 0.075)  # ... at a distance in this range behind the surface
+    min_flows: int = 40  # fewer accepted flows: the rate is not estimated (20-39 flows on the tennis serve:
+    #                     rate errors 2-3x those of the frames with more; docs/benchmarks.md)
     inlier_m: float = 0.002  # rigid-fit residual floor for inliers (metres)
     inlier_sigma: float = 2.5  # ... or this many robust standard deviations, if larger
     fit_space: Literal["auto", "3d", "joint"] = "auto"  # rigid fit of the flows: 3D Kabsch, or joint with
@@ -341,6 +345,10 @@ class TwistConfig:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
+        if self.limb_tolerance_m < 0:
+            raise InputError(f"twist.limb_tolerance_m: must be 0 (off) or positive, got {self.limb_tolerance_m}")
+        if not 0 < self.limb_radius_m[0] < self.limb_radius_m[1]:
+            raise InputError(f"twist.limb_radius_m: need 0 < min < max, got {list(self.limb_radius_m)}")
         if not 0 <= self.keyframe_max_deg <= 90:
             raise InputError(f"twist.keyframe_max_deg: must be 0 (off) to 90, got {self.keyframe_max_deg}")
 

@@ -25,7 +25,8 @@ def score_markers(out: Path, truth) -> dict:
     return result
 
 
-def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float = 1.0) -> dict:
+def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float = 1.0,
+                max_gap_fraction: float = 0.05) -> dict:
     est = read_twist_csv(out / "twist.csv")
     result = {}
     fps = truth.fps
@@ -38,12 +39,15 @@ def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float 
         have[0] = False  # frame 0 has no increment
         fast = (np.abs(true_rate) >= min_rate_deg) & have
         direction_ok = d["direction"][fast] == np.sign(true_rate[fast])
+        # The twist accumulated over a window is the change of the reported cumulative twist across it (the
+        # sum of its rates when all are there). A window counts when at most 5 % of its frames have no rate: a
+        # frame too thin in flows then costs the increment it missed, unless the keyframe match recovers it.
         w = int(round(window_s * fps))
         errors = []
         for s in range(1, len(rate) - w + 1, max(1, w // 2)):
             sl = slice(s, s + w)
-            if have[sl].all():
-                errors.append(abs(np.sum(rate[sl]) - np.sum(true_rate[sl])))
+            if (~have[sl]).sum() <= int(max_gap_fraction * w):
+                errors.append(abs(d["twist"][s + w - 1] - d["twist"][s - 1] - np.sum(true_rate[sl])))
         result[link] = {
             "frames": int(len(rate)), "estimated_fraction": float(have[1:].mean()) if len(rate) > 1 else 0.0,
             "direction_accuracy": float(direction_ok.mean()) if fast.any() else float("nan"),
@@ -52,6 +56,7 @@ def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float 
             "mean_abs_true_rate_deg": float(np.mean(np.abs(true_rate[have]))) if have.any() else float("nan"),
             "window_error_median_deg": float(np.median(errors)) if errors else float("nan"),
             "window_error_p90_deg": float(np.percentile(errors, 90)) if errors else float("nan"),
+            "windows": len(errors),
             "final_twist_error_deg": float(d["twist"][-1] - np.sum(true_rate[1:])) if len(rate) > 1 else float("nan"),
             "max_abs_twist_deg": float(np.nanmax(np.abs(d["twist"]))),
         }

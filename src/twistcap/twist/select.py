@@ -2,11 +2,13 @@
 middle, within a range along the axis (clear of the neighbouring segment at each joint), away from the marker
 blobs, within a limb's width to either side of the marker line, and neither behind the limb's axis (the
 torso, the wall) nor in front of the markers (another limb passing in front). A point nearer to another
-link's segment is left to that link."""
+link's segment is left to that link. Of what is left, only the points on one limb survive (:func:`limb_surface`:
+their normals pass through a common axis), which drops the torso beside or behind a forearm lying against it."""
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import uniform_filter
 
 from ..calib.camera import project
 from ..geometry import normalize
@@ -83,3 +85,66 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
     mask[v0 + rows[ok], u0 + cols[ok]] = True
     return mask
 
+
+
+def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tolerance_m: float,
+                 radius_range: tuple[float, float] = (0.015, 0.075), min_points: int = 10
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Which surface points (N, 3) with unit normals (N, 3) lie on the limb about ``axis``: (N,) bool, and a
+    point (3,) on the limb's axis (NaN when none was found).
+
+    A limb is close to a cylinder (an elliptic, tapered one), so seen in the plane across its axis the normal
+    lines of its surface points all pass within a few millimetres of the axis, at a limb's radius behind the
+    surface, whatever part of it is visible and wherever the markers sit on it. The torso or a wall beside it
+    has normals that are near parallel: their lines do not meet. Each point votes along its normal line (the
+    radii in ``radius_range``) into a grid of cells of ``tolerance_m``; the best-supported cell, refined as the
+    least-squares meeting point of the lines through it, is the axis, and a point is on the limb when its line
+    passes within ``tolerance_m`` of it. Points without a normal, or with one along the axis, are not. When no
+    axis finds ``min_points`` supporters whose lines cross (a flat patch's are parallel), every point with a
+    normal is kept: nothing better is known.
+    """
+    axis = np.asarray(axis, dtype=np.float64)
+    e1 = np.cross(axis, [0.0, 0.0, 1.0])
+    if np.linalg.norm(e1) < 1e-6:  # the limb points at the camera: its cross-section is the image plane
+        e1 = np.array([1.0, 0.0, 0.0])
+    e1 = e1 / np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    basis = np.stack([e1, e2], axis=1)
+    P = np.asarray(points, dtype=np.float64) @ basis
+    N = np.asarray(normals, dtype=np.float64) @ basis
+    length = np.linalg.norm(N, axis=1)
+    ok = np.isfinite(P).all(axis=1) & np.isfinite(N).all(axis=1) & (length > 0.5)
+    keep = np.zeros(len(P), dtype=bool)
+    unknown = np.full(3, np.nan)
+    if ok.sum() < min_points:
+        return ok, unknown
+    along = float(np.median(np.asarray(points, dtype=np.float64)[ok] @ axis))
+    P, N = P[ok], N[ok] / length[ok, None]
+    radii = np.arange(radius_range[0], radius_range[1] + 1e-9, 0.5 * tolerance_m)
+    votes = (P[:, None, :] - radii[None, :, None] * N[:, None, :]).reshape(-1, 2)
+    cell = (2.0 / 3.0) * tolerance_m  # a 3x3 box of cells spans two tolerances
+    ij = np.floor((votes - votes.min(axis=0)) / cell).astype(np.int64)
+    shape = tuple(ij.max(axis=0) + 1)
+    grid = np.bincount(np.ravel_multi_index(ij.T, shape), minlength=shape[0] * shape[1]).reshape(shape)
+    peak = np.unravel_index(np.argmax(uniform_filter(grid.astype(np.float64), size=3, mode="constant")), shape)
+    centre = votes.min(axis=0) + (np.array(peak) + 0.5) * cell
+
+    def supporters(c: np.ndarray) -> np.ndarray:
+        d = c - P
+        behind = -np.einsum("nk,nk->n", d, N)  # how far behind the surface the line meets c
+        off = np.abs(d[:, 0] * N[:, 1] - d[:, 1] * N[:, 0])  # how far from c the line passes
+        return (off <= tolerance_m) & (behind >= radius_range[0]) & (behind <= radius_range[1])
+
+    on = supporters(centre)
+    for _ in range(2):  # the meeting point of the supporters' lines, and who supports it
+        if on.sum() < min_points:
+            break
+        Q = np.eye(2)[None] - N[on, :, None] * N[on, None, :]
+        if np.linalg.eigvalsh(Q.sum(axis=0))[0] < 0.02 * on.sum():  # near-parallel lines (a flat patch) meet nowhere
+            return ok, unknown
+        centre = np.linalg.solve(Q.sum(axis=0), np.einsum("nij,nj->i", Q, P[on]))
+        on = supporters(centre)
+    if on.sum() < min_points:
+        return ok, unknown
+    keep[np.nonzero(ok)[0][on]] = True
+    return keep, basis @ centre + along * axis

@@ -24,7 +24,7 @@ from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..types import CameraModel, Flow3D, MarkerObservation
 from .estimate import fit_twist, vote
 from .link import link_frame, link_motion
-from .select import link_region
+from .select import limb_surface, link_region
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 
@@ -85,7 +85,14 @@ class LinkTwist:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
             markers = sample_markers(ff, mask, self.flow_config)
             normals = surface_normals(ff, markers)
-            axis = surface_axis(normals, normalize(ends[1] - ends[0]))
+            marker_axis = normalize(ends[1] - ends[0])
+            axis = surface_axis(normals, marker_axis)
+            if self.config.limb_tolerance_m > 0 and len(markers):
+                # Keep the limb's own surface, then take its axis again without the torso's normals.
+                points = ff.points[markers[:, 1], markers[:, 0]]
+                on_limb, _ = limb_surface(points, normals, axis, self.config.limb_tolerance_m, self.config.limb_radius_m)
+                markers, normals = markers[on_limb], normals[on_limb]
+                axis = surface_axis(normals, marker_axis)
             self._samples[key] = (markers, axis)
             keep = self.keyframe[0].index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
