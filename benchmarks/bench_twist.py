@@ -110,6 +110,18 @@ def main() -> int:
     print("\nno twist (3 s), other seeds: max |twist| deg " + "; ".join(
         f"seed {seed} " + " / ".join(f"{v:.1f}" for v in d.values()) for seed, d in drift.items()))
     summary["no twist (3 s), other seeds"] = drift
+    # The tennis serve on other renders (the fit): its figures sit close to the 0.5 deg/frame limit.
+    if "tennis serve (60 fps)" in scenes(quick):
+        serve = {}
+        for seed in (1, 2):
+            path = recording(f"twist-tennis_serve-seed{seed}", **scenes(quick)["tennis serve (60 fps)"], seed=seed)
+            res = run_one(f"tennis serve seed {seed}", path, "fit")["twist"]
+            serve[seed] = {link: {"rate_rmse_deg": t["rate_rmse_deg"], "direction_accuracy": t["direction_accuracy"],
+                                  "estimated_fraction": t["estimated_fraction"]} for link, t in res.items()}
+        print("tennis serve (60 fps), other seeds: rate RMSE deg/frame (direction) " + "; ".join(
+            f"seed {seed} " + " / ".join(f"{v['rate_rmse_deg']:.2f} ({100 * v['direction_accuracy']:.0f} %)"
+                                         for v in d.values()) for seed, d in serve.items()))
+        summary["tennis serve (60 fps), other seeds"] = serve
     # Speed of the whole run (decoding included) on the 0.6 Hz recording, fit method, interleaved with the
     # session-2 configuration (OpenCV's backward check, frame-gap averaging) as the same-run baseline.
     path = recording("twist-twist_06_Hz", **scenes(quick)["twist 0.6 Hz"])

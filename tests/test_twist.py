@@ -250,6 +250,10 @@ def test_twist_settings_left_to_the_sensor():
     assert FlowConfig(lk_mask="surface").lk_mask_for(False) == "surface"
     assert TwistConfig(fit_space="3d").for_sensor(True).fit_space == "3d"
     assert auto.for_sensor(False, refined_positions=False).fit_space == "3d"  # HCH-only flows
+    assert (auto.for_sensor(False).limb_filter, auto.for_sensor(True).limb_filter) == ("on", "off")
+    assert TwistConfig(limb_filter="on").for_sensor(True).limb_filter == "on"
+    with pytest.raises(Exception, match="twist.limb_radius_m"):
+        TwistConfig(limb_radius_m=(0.05, 0.02))
     with pytest.raises(Exception, match="twist.frame_gap"):
         TwistConfig(frame_gap=0)
     with pytest.raises(Exception, match="twist.keyframe_max_deg"):

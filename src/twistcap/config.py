@@ -316,8 +316,10 @@ class TwistConfig:
     #                              behind markers of 2 cm radius, its silhouette no farther (torso, background)
     max_in_front_m: float = 0.015  # ... at most this far in front of it (another limb passing in front)
     max_lateral_m: float = 0.055  # ... and at most this far to either side of it (a limb radius and a margin)
-    limb_tolerance_m: float = 0.010  # ... and only points whose normal lines pass this close to a common limb
-    #                     axis (twist.select.limb_surface: drops the torso beside a forearm); 0: off
+    limb_filter: Literal["auto", "on", "off"] = "auto"  # ... and only points whose normal lines pass within
+    #                     limb_tolerance_m of a common limb axis (twist.select.limb_surface: drops the torso beside
+    #                     a forearm); auto: on for RGB-D, off on stereo (its normals are too noisy: docs/benchmarks.md)
+    limb_tolerance_m: float = 0.010
     limb_radius_m: tuple[float, float] = (0.015, 0.075)  # ... at a distance in this range behind the surface
     min_flows: int = 40  # fewer accepted flows: the rate is not estimated (20-39 flows on the tennis serve:
     #                     rate errors 2-3x those of the frames with more; docs/benchmarks.md)
@@ -345,8 +347,8 @@ class TwistConfig:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
-        if self.limb_tolerance_m < 0:
-            raise InputError(f"twist.limb_tolerance_m: must be 0 (off) or positive, got {self.limb_tolerance_m}")
+        if self.limb_tolerance_m <= 0:
+            raise InputError(f"twist.limb_tolerance_m: must be positive, got {self.limb_tolerance_m}")
         if not 0 < self.limb_radius_m[0] < self.limb_radius_m[1]:
             raise InputError(f"twist.limb_radius_m: need 0 < min < max, got {list(self.limb_radius_m)}")
         if not 0 <= self.keyframe_max_deg <= 90:
@@ -359,10 +361,15 @@ class TwistConfig:
         2); on RGB-D it drifted without keyframes (3 s without twist: 4.1 deg against 2.0), and with keyframes
         and symmetric Lucas-Kanade windows it is the better one there too (docs/benchmarks.md, session 5). It
         leans on the image positions, so with HCH-only flows (three times less precise) it is worse (plain
-        sleeve, HCH only: R 14.3 deg/frame against 7.0)."""
-        if self.fit_space != "auto":
-            return self
-        return replace(self, fit_space="joint" if refined_positions else "3d")
+        sleeve, HCH only: R 14.3 deg/frame against 7.0). The limb filter is on for RGB-D (tennis serve 1.01/0.79 ->
+        0.47/0.41 deg/frame) and off on stereo, whose noisier normals cost it good points (1 Hz 0.65/1.25 ->
+        0.86/1.33, session 6)."""
+        resolved = self
+        if self.fit_space == "auto":
+            resolved = replace(resolved, fit_space="joint" if refined_positions else "3d")
+        if self.limb_filter == "auto":
+            resolved = replace(resolved, limb_filter="off" if stereo else "on")
+        return resolved
 
 
 @dataclass(frozen=True)

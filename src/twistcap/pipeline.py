@@ -203,6 +203,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path, *, progres
                                        "fit_space": links[0].config.fit_space if links else None,
                                        "frame_gap": links[0].config.frame_gap if links else None,
                                        "keyframe_max_deg": links[0].config.keyframe_max_deg if links else None,
+                                       "limb_filter": links[0].config.limb_filter if links else None,
                                        "lk_mask": config.flow.lk_mask_for(stereo)}
         write_session(out / "session.json", session)
     return session

@@ -87,7 +87,7 @@ class LinkTwist:
             normals = surface_normals(ff, markers)
             marker_axis = normalize(ends[1] - ends[0])
             axis = surface_axis(normals, marker_axis)
-            if self.config.limb_tolerance_m > 0 and len(markers):
+            if self.config.limb_filter == "on" and len(markers):
                 # Keep the limb's own surface, then take its axis again without the torso's normals.
                 points = ff.points[markers[:, 1], markers[:, 0]]
                 on_limb, _ = limb_surface(points, normals, axis, self.config.limb_tolerance_m, self.config.limb_radius_m)
