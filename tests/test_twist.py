@@ -226,7 +226,8 @@ def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_it(rng):
     limb = centre + s[:, None] * axis + px[:, None] * u + py[:, None] * w
     limb_n = normalize(qx[:, None] * u + qy[:, None] * w)
     t = rng.uniform(0.04, 0.12, 300)  # the torso: beside the limb, at its depth, bulging a little
-    torso = centre + rng.uniform(-0.1, 0.1, 300)[:, None] * axis + t[:, None] * u + (0.01 - 0.3 * (t - 0.08) ** 2)[:, None] * w
+    bulge = 0.01 - 0.3 * (t - 0.08) ** 2
+    torso = centre + rng.uniform(-0.1, 0.1, 300)[:, None] * axis + t[:, None] * u + bulge[:, None] * w
     torso_n = normalize(-w + 0.6 * (t - 0.08)[:, None] * u + 0.2 * u)
     points = np.concatenate([limb, torso]) + rng.normal(0, 0.0007, (600, 3))
     normals = normalize(np.concatenate([limb_n, torso_n]) + rng.normal(0, 0.03, (600, 3)))

@@ -86,7 +86,6 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
     return mask
 
 
-
 def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tolerance_m: float,
                  radius_range: tuple[float, float] = (0.015, 0.075), min_points: int = 10
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -97,9 +96,9 @@ def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tole
     lines of its surface points all pass within a few millimetres of the axis, at a limb's radius behind the
     surface, whatever part of it is visible and wherever the markers sit on it. The torso or a wall beside it
     has normals that are near parallel: their lines do not meet. Each point votes along its normal line (the
-    radii in ``radius_range``) into a grid of cells of ``tolerance_m``; the best-supported cell, refined as the
-    least-squares meeting point of the lines through it, is the axis, and a point is on the limb when its line
-    passes within ``tolerance_m`` of it. Points without a normal, or with one along the axis, are not. When no
+    radii in ``radius_range``) into a grid whose 3x3 blocks span two tolerances; the best-supported block,
+    refined as the least-squares meeting point of the lines through it, is the axis, and a point is on the limb
+    when its line passes within ``tolerance_m`` of it. Points without a normal, or with one along the axis, are not. When no
     axis finds ``min_points`` supporters whose lines cross (a flat patch's are parallel), every point with a
     normal is kept: nothing better is known.
     """
@@ -140,8 +139,8 @@ def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tole
         if on.sum() < min_points:
             break
         Q = np.eye(2)[None] - N[on, :, None] * N[on, None, :]
-        if np.linalg.eigvalsh(Q.sum(axis=0))[0] < 0.02 * on.sum():  # near-parallel lines (a flat patch) meet nowhere
-            return ok, unknown
+        if np.linalg.eigvalsh(Q.sum(axis=0))[0] < 0.02 * on.sum():
+            return ok, unknown  # near-parallel lines (a flat patch) meet nowhere
         centre = np.linalg.solve(Q.sum(axis=0), np.einsum("nij,nj->i", Q, P[on]))
         on = supporters(centre)
     if on.sum() < min_points:

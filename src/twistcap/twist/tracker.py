@@ -90,7 +90,8 @@ class LinkTwist:
             if self.config.limb_filter == "on" and len(markers):
                 # Keep the limb's own surface, then take its axis again without the torso's normals.
                 points = ff.points[markers[:, 1], markers[:, 0]]
-                on_limb, _ = limb_surface(points, normals, axis, self.config.limb_tolerance_m, self.config.limb_radius_m)
+                on_limb, _ = limb_surface(points, normals, axis, self.config.limb_tolerance_m,
+                                          self.config.limb_radius_m)
                 markers, normals = markers[on_limb], normals[on_limb]
                 axis = surface_axis(normals, marker_axis)
             self._samples[key] = (markers, axis)
