@@ -242,6 +242,29 @@ def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_it(rng):
     assert np.isnan(on_axis).all() and keep.all()  # ... and nothing better is known: all kept
 
 
+def test_link_region_kernel_matches_numpy_reference(marker_recording):
+    """The selection box's numba kernel and its NumPy twin pick the same pixels, on real renders with the other
+    links present (which take the upper arm's points near the elbow)."""
+    from twistcap.twist.select import link_region, link_region_reference
+
+    rec = open_recording(marker_recording)
+    truth = SynthTruth(marker_recording)
+    config = load_session_config(marker_recording / "markers.toml")
+    centre = {name: truth.marker_centres[:, k] for k, name in enumerate(truth.marker_names)}
+    twist_config = config.twist.for_sensor(False)
+    for t in (0, 20, 40):
+        points = rec.read(t).points
+        for side in "LR":
+            a, b = centre[f"{side}_ELBOW"][t], centre[f"{side}_WRIST"][t]
+            others = [(centre[f"{s}_SHOULDER"][t], centre[f"{s}_ELBOW"][t]) for s in "LR"]
+            fast = link_region(points, a, b, rec.camera, twist_config, others)
+            slow = link_region_reference(points, a, b, rec.camera, twist_config, others)
+            assert fast.sum() > 300
+            assert np.count_nonzero(fast != slow) <= 2  # float32 rounding at the sphere's edge
+            alone = link_region(points, a, b, rec.camera, twist_config)
+            assert alone.sum() >= fast.sum()
+
+
 def test_twist_settings_left_to_the_sensor():
     auto = TwistConfig()
     assert (auto.for_sensor(False).fit_space, auto.for_sensor(True).fit_space) == ("joint", "joint")

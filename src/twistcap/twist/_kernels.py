@@ -1,6 +1,8 @@
-"""numba kernel of the joint fit's Gauss-Newton step, the twin of :func:`twistcap.twist.estimate.normal_equations`
-(checked by tests/test_twist.py): one pass over the flows instead of a dozen (N, 4, 6) NumPy temporaries. The
-joint fit runs twice per link and frame."""
+"""numba kernels of the twist stage, each the twin of a NumPy reference checked by tests/test_twist.py: the joint
+fit's Gauss-Newton step (:func:`twistcap.twist.estimate.normal_equations`: one pass over the flows instead of a
+dozen (N, 4, 6) NumPy temporaries; the joint fit runs twice per link and frame) and the link's selection box
+(:func:`twistcap.twist.select.link_region_reference`: one pass over the box's pixels instead of ~30 array
+operations, 1.5 -> 0.2 ms per link and frame)."""
 
 from __future__ import annotations
 
@@ -55,3 +57,55 @@ def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, 
             rhs[k] += jr - Jtg[i, k] * gri / ggi
             for m in range(6):
                 H[k, m] += J[1, k] * J[1, m] + J[2, k] * J[2, m] + J[3, k] * J[3, m] - Jtg[i, k] * Jtg[i, m] / ggi
+
+
+@njit(cache=True)
+def _segment_distance2(x0, x1, x2, a, b):
+    ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    s = ((x0 - a[0]) * ab0 + (x1 - a[1]) * ab1 + (x2 - a[2]) * ab2) / (ab0 * ab0 + ab1 * ab1 + ab2 * ab2)
+    s = min(max(s, 0.0), 1.0)
+    e0, e1, e2 = x0 - a[0] - s * ab0, x1 - a[1] - s * ab1, x2 - a[2] - s * ab2
+    return e0 * e0 + e1 * e1 + e2 * e2
+
+
+@njit(cache=True)
+def region_mask(points, u0, u1, v0, v1, a, b, L, limits, others, out):
+    """Set ``out[v, u]`` for the pixels of the box whose point passes the link's selection tests (the twin of
+    :func:`twistcap.twist.select.link_region_reference`; ``limits``: sphere radius, axis distance, max behind,
+    max in front, max lateral, along min, along max (metres), marker exclusion; ``others`` (K, 2, 3) the other
+    links' ends)."""
+    length = np.sqrt((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2 + (b[2] - a[2]) ** 2)
+    x0, x1, x2 = (b[0] - a[0]) / length, (b[1] - a[1]) / length, (b[2] - a[2]) / length
+    m0, m1, m2 = 0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])
+    r2, dmax2 = limits[0] * limits[0], limits[1] * limits[1]
+    excl2 = limits[7] * limits[7]
+    for v in range(v0, v1):
+        for u in range(u0, u1):
+            p0, p1, p2 = float(points[v, u, 0]), float(points[v, u, 1]), float(points[v, u, 2])
+            if not p2 == p2:
+                continue
+            if (p0 - m0) ** 2 + (p1 - m1) ** 2 + (p2 - m2) ** 2 > r2:
+                continue
+            q0, q1, q2 = p0 - a[0], p1 - a[1], p2 - a[2]
+            along = q0 * x0 + q1 * x1 + q2 * x2
+            if along < limits[5] or along > limits[6]:
+                continue
+            w0, w1, w2 = q0 - along * x0, q1 - along * x1, q2 - along * x2
+            if w0 * w0 + w1 * w1 + w2 * w2 > dmax2:
+                continue
+            behind = w0 * L[0, 2] + w1 * L[1, 2] + w2 * L[2, 2]
+            lateral = w0 * L[0, 1] + w1 * L[1, 1] + w2 * L[2, 1]
+            if behind > limits[2] or behind < -limits[3] or abs(lateral) > limits[4]:
+                continue
+            if q0 * q0 + q1 * q1 + q2 * q2 <= excl2:
+                continue
+            if (p0 - b[0]) ** 2 + (p1 - b[1]) ** 2 + (p2 - b[2]) ** 2 <= excl2:
+                continue
+            own = _segment_distance2(p0, p1, p2, a, b)
+            nearer = False
+            for k in range(others.shape[0]):
+                if _segment_distance2(p0, p1, p2, others[k, 0], others[k, 1]) < own:
+                    nearer = True
+                    break
+            if not nearer:
+                out[v, u] = True

@@ -12,6 +12,7 @@ from scipy.ndimage import uniform_filter
 
 from ..calib.camera import project
 from ..geometry import normalize
+from ._kernels import region_mask
 from .link import link_frame
 from ..types import CameraModel
 
@@ -41,6 +42,28 @@ def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
 def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, config,
                 others: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
     """(H, W) bool mask of the points of ``points`` (H, W, 3) that the link's twist may use.
+
+    ``others``: (from, to) marker positions of the other links; a point nearer to one of them than to this
+    link (e.g. the upper arm next to the elbow) is left to that link.
+    """
+    mask = np.zeros(points.shape[:2], dtype=bool)
+    box = region_bbox(from_pt, to_pt, camera, config)
+    if box is None:
+        return mask
+    a, b = np.asarray(from_pt, dtype=np.float64), np.asarray(to_pt, dtype=np.float64)
+    length = float(np.linalg.norm(b - a))
+    limits = np.array([config.region_radius_factor * length, config.axis_distance_m, config.max_behind_m,
+                       config.max_in_front_m, config.max_lateral_m, config.along_range[0] * length,
+                       config.along_range[1] * length, config.marker_exclusion_m])
+    ends = np.array([[o[0], o[1]] for o in others], dtype=np.float64).reshape(-1, 2, 3)
+    u0, u1, v0, v1 = box
+    region_mask(points, u0, u1, v0, v1, a, b, link_frame(a, b), limits, ends, mask)
+    return mask
+
+
+def link_region_reference(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, config,
+                others: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
+    """NumPy twin of :func:`link_region` (the reference its kernel is tested against).
 
     ``others``: (from, to) marker positions of the other links; a point nearer to one of them than to this
     link (e.g. the upper arm next to the elbow) is left to that link.
