@@ -316,6 +316,8 @@ class TwistConfig:
     #                              behind markers of 2 cm radius, its silhouette no farther (torso, background)
     max_in_front_m: float = 0.015  # ... at most this far in front of it (another limb passing in front)
     max_lateral_m: float = 0.055  # ... and at most this far to either side of it (a limb radius and a margin)
+    max_lateral_filtered_m: float = 0.08  # ... or this far with the limb filter on (it removes what a wider box
+    #                     lets in; the markers sit on the limb's flank when the arm turns away from the camera)
     limb_filter: Literal["auto", "on", "off"] = "auto"  # ... and only points whose normal lines pass within
     #                     limb_tolerance_m of a common limb axis (twist.select.limb_surface: drops the torso beside
     #                     a forearm); auto: on for RGB-D, off on stereo (its normals are too noisy: docs/benchmarks.md)
@@ -342,7 +344,8 @@ class TwistConfig:
     vote_angle_deg: float = 3.0  # vote: rotation credited per frame (the paper's constant)
 
     def __post_init__(self) -> None:
-        _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m")
+        _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m",
+                  "max_lateral_m", "max_lateral_filtered_m")
         if self.frame_gap < 1:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
         if self.frame_gap > 10:

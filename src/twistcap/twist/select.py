@@ -39,6 +39,11 @@ def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
     return np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
 
 
+def max_lateral(config) -> float:
+    """How far to either side of the marker line the box reaches: wider when the limb filter cleans it up."""
+    return config.max_lateral_filtered_m if config.limb_filter == "on" else config.max_lateral_m
+
+
 def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, config,
                 others: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
     """(H, W) bool mask of the points of ``points`` (H, W, 3) that the link's twist may use.
@@ -53,7 +58,7 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
     a, b = np.asarray(from_pt, dtype=np.float64), np.asarray(to_pt, dtype=np.float64)
     length = float(np.linalg.norm(b - a))
     limits = np.array([config.region_radius_factor * length, config.axis_distance_m, config.max_behind_m,
-                       config.max_in_front_m, config.max_lateral_m, config.along_range[0] * length,
+                       config.max_in_front_m, max_lateral(config), config.along_range[0] * length,
                        config.along_range[1] * length, config.marker_exclusion_m])
     ends = np.array([[o[0], o[1]] for o in others], dtype=np.float64).reshape(-1, 2, 3)
     u0, u1, v0, v1 = box
@@ -92,7 +97,7 @@ def link_region_reference(points: np.ndarray, from_pt: np.ndarray, to_pt: np.nda
     behind = radial @ L[:, 2]
     lateral = radial @ L[:, 1]
     ok = (dist <= config.axis_distance_m) & (behind <= config.max_behind_m) & (behind >= -config.max_in_front_m)
-    ok &= np.abs(lateral) <= config.max_lateral_m
+    ok &= np.abs(lateral) <= max_lateral(config)
     # The neighbouring segment leaves the joint at an angle, so it stays near the joint's end of the axis.
     ok &= (along >= config.along_range[0] * length) & (along <= config.along_range[1] * length)
     ok &= np.linalg.norm(p - from_pt, axis=1) > config.marker_exclusion_m
