@@ -2,7 +2,7 @@
 fit's Gauss-Newton step (:func:`twistcap.twist.estimate.normal_equations`: one pass over the flows instead of a
 dozen (N, 4, 6) NumPy temporaries; the joint fit runs twice per link and frame) and the link's selection box
 (:func:`twistcap.twist.select.link_region_reference`: one pass over the box's pixels instead of ~30 array
-operations, 1.5 -> 0.2 ms per link and frame)."""
+operations, 1.5 -> 0.4 ms per link and frame)."""
 
 from __future__ import annotations
 

@@ -66,8 +66,8 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
     return mask
 
 
-def link_region_reference(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, config,
-                others: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
+def link_region_reference(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel,
+                          config, others: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
     """NumPy twin of :func:`link_region` (the reference its kernel is tested against).
 
     ``others``: (from, to) marker positions of the other links; a point nearer to one of them than to this
@@ -126,9 +126,9 @@ def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tole
     has normals that are near parallel: their lines do not meet. Each point votes along its normal line (the
     radii in ``radius_range``) into a grid whose 3x3 blocks span two tolerances; the best-supported block,
     refined as the least-squares meeting point of the lines through it, is the axis, and a point is on the limb
-    when its line passes within ``tolerance_m`` of it. Points without a normal, or with one along the axis, are not. When no
-    axis finds ``min_points`` supporters whose lines cross (a flat patch's are parallel), every point with a
-    normal is kept: nothing better is known.
+    when its line passes within ``tolerance_m`` of it. Points without a normal, or with one along the axis, are
+    not. When no axis finds ``min_points`` supporters whose lines cross (a flat patch's are parallel), every
+    point with a normal is kept: nothing better is known.
     """
     axis = np.asarray(axis, dtype=np.float64)
     e1 = np.cross(axis, [0.0, 0.0, 1.0])
