@@ -364,9 +364,9 @@ class TwistConfig:
         2); on RGB-D it drifted without keyframes (3 s without twist: 4.1 deg against 2.0), and with keyframes
         and symmetric Lucas-Kanade windows it is the better one there too (docs/benchmarks.md, session 5). It
         leans on the image positions, so with HCH-only flows (three times less precise) it is worse (plain
-        sleeve, HCH only: R 14.3 deg/frame against 7.0). The limb filter is on for RGB-D (tennis serve 1.01/0.79 ->
-        0.41/0.40 deg/frame, with the wider box and min_flows 40) and off on stereo, whose noisier normals cost it good points (1 Hz 0.65/1.25 ->
-        0.86/1.33, session 6)."""
+        sleeve, HCH only: R 14.3 deg/frame against 7.0). The limb filter is on for RGB-D (tennis serve
+        1.01/0.79 -> 0.41/0.40 deg/frame, with the wider box and min_flows 40) and off on stereo, whose noisier
+        normals cost it good points (1 Hz 0.65/1.25 -> 0.86/1.33, session 6)."""
         resolved = self
         if self.fit_space == "auto":
             resolved = replace(resolved, fit_space="joint" if refined_positions else "3d")
