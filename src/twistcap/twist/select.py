@@ -68,11 +68,7 @@ def link_region(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, came
 
 def link_region_reference(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel,
                           config, others: list[tuple[np.ndarray, np.ndarray]] = ()) -> np.ndarray:
-    """NumPy twin of :func:`link_region` (the reference its kernel is tested against).
-
-    ``others``: (from, to) marker positions of the other links; a point nearer to one of them than to this
-    link (e.g. the upper arm next to the elbow) is left to that link.
-    """
+    """NumPy twin of :func:`link_region`, the reference its kernel is tested against."""
     mask = np.zeros(points.shape[:2], dtype=bool)
     box = region_bbox(from_pt, to_pt, camera, config)
     if box is None:
