@@ -151,6 +151,13 @@ def test_marker_never_seen_warns_and_stays_lost(marker_recording, tmp_path):
     ('[tracker]\nmin_px = 5\n', "no \\[\\[marker\\]\\] table"),
     ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\n[tracker]\nadapt_rate = 2.0\n',
      "adapt_rate"),
+    # a field the table checks itself is named once, dotted
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\n[twist]\nframe_gap = 0\n',
+     "markers.toml: twist.frame_gap: must be 1"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\n[twist]\naxis_distance_m = -1\n',
+     "markers.toml: twist.axis_distance_m: must be positive"),
+    ('[[marker]]\nname = "A"\nhsv_low = [10, 100, 50]\nhsv_high = [20, 255, 255]\n[twist]\nlimb_filter = "maybe"\n',
+     "twist.limb_filter: expected one of"),
 ])
 def test_bad_marker_config(tmp_path, body, message):
     path = tmp_path / "markers.toml"

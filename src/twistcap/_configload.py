@@ -38,7 +38,14 @@ def from_dict(cls: type, data: Any, where: str) -> Any:
     try:
         return cls(**values)
     except InputError as exc:
-        raise InputError(f"{where} {exc}") from None
+        # The dataclass names its field ("twist.frame_gap: ..." or "frame_gap: ..."): say it once, dotted.
+        message = str(exc)
+        path, _, table = where.rpartition(": ")
+        if path and table and message.startswith(table + "."):
+            raise InputError(f"{path}: {message}") from None
+        if message.split(":", 1)[0] in fields:
+            raise InputError(f"{where}.{message}" if not where.endswith(":") else f"{where} {message}") from None
+        raise InputError(f"{where} {message}") from None
 
 
 def convert(hint: Any, value: Any, where: str) -> Any:
