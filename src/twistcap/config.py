@@ -345,13 +345,11 @@ class TwistConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m",
-                  "max_lateral_m", "max_lateral_filtered_m")
+                  "max_lateral_m", "max_lateral_filtered_m", "limb_tolerance_m")
         if self.frame_gap < 1:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
-        if self.limb_tolerance_m <= 0:
-            raise InputError(f"twist.limb_tolerance_m: must be positive, got {self.limb_tolerance_m}")
         if not 0 < self.limb_radius_m[0] < self.limb_radius_m[1]:
             raise InputError(f"twist.limb_radius_m: need 0 < min < max, got {list(self.limb_radius_m)}")
         if not 0 <= self.keyframe_max_deg <= 90:
