@@ -100,8 +100,35 @@ def test_hidden_marker_and_sensor_effects(tmp_path):
     err = (frames[3].depth - truth.depth(3))[(labels == wall) & np.isfinite(frames[3].depth)]
     z = np.nanmedian(truth.depth(3)[labels == wall])
     assert np.std(err) == pytest.approx(0.0015 * z * z, rel=0.1)
+    assert abs(_neighbour_correlation(frames[3].depth - truth.depth(3), labels == wall)) < 0.1  # per pixel
     # Invalid depth at discontinuities: around each marker's silhouette.
     assert np.isnan(frames[0].depth).mean() > 0.005
+
+
+def _neighbour_correlation(err: np.ndarray, region: np.ndarray) -> float:
+    """Correlation of an error map with itself one pixel to the right, over ``region``."""
+    a, b = err[:, :-1], err[:, 1:]
+    both = region[:, :-1] & region[:, 1:] & np.isfinite(a) & np.isfinite(b)
+    return float(np.corrcoef(a[both], b[both])[0, 1])
+
+
+def test_correlated_depth_noise_keeps_sigma(tmp_path):
+    # Window-matching sensors share errors between neighbouring pixels: same sigma_z = k z^2, now correlated.
+    path = make_recording(tmp_path, "corr", frames=2, **{"sensor.depth_noise_correlation_px": 1.5})
+    truth = SynthTruth(path)
+    frame = open_recording(path).read(1)
+    wall = truth.labels(1) == truth.primitive_names.index("wall") + 1
+    err = frame.depth - truth.depth(1)
+    z = np.nanmedian(truth.depth(1)[wall])
+    assert np.nanstd(err[wall]) == pytest.approx(0.0015 * z * z, rel=0.15)
+    assert _neighbour_correlation(err, wall) > 0.8  # a Gaussian of 1.5 px: exp(-1 / (4 * 1.5^2)) = 0.89
+
+
+def test_sensor_settings_are_checked():
+    with pytest.raises(InputError, match="sensor.depth_noise_correlation_px"):
+        load_synth_config(None, **{"sensor.depth_noise_correlation_px": -1.0})
+    with pytest.raises(InputError, match="sensor.hole_fraction"):
+        load_synth_config(None, **{"sensor.hole_fraction": 1.5})
 
 
 def test_csv_motion_reproduces_twist(tmp_path):

@@ -58,6 +58,9 @@ class SensorConfig:
     """Simulated sensor effects. Set a value to 0 to switch the effect off."""
 
     depth_noise_k: float = 0.0015  # sigma_z = k * z^2 (metres)
+    depth_noise_correlation_px: float = 0.0  # 0: independent per pixel; else the noise is correlated over a
+    # Gaussian of this sigma (pixels), sigma_z unchanged - as in sensors that match windows (structured light,
+    # active stereo), whose neighbouring pixels share their errors
     edge_jump_m: float = 0.04  # depth jump to a 4-neighbour that invalidates a pixel
     edge_mode: Literal["invalid", "mixed"] = "invalid"  # "mixed": flying pixels between the two depths
     hole_fraction: float = 0.004  # fraction of pixels in random invalid blobs
@@ -65,6 +68,15 @@ class SensorConfig:
     gain_amplitude: float = 0.3  # lighting gain 1 + a * sin(2 pi t / period)
     gain_period_s: float = 0.0  # 0 = the sequence duration
     depth_scale: float = 5000.0  # stored depth units per metre
+
+    def __post_init__(self) -> None:
+        for name in ("depth_noise_k", "depth_noise_correlation_px", "edge_jump_m", "hole_fraction", "color_noise",
+                     "gain_amplitude", "gain_period_s"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"sensor.{name}: must be zero or positive, got {getattr(self, name)!r}")
+        if not 0 <= self.hole_fraction < 1:
+            raise InputError(f"sensor.hole_fraction: must be below 1, got {self.hole_fraction!r}")
+        _positive(self, "depth_scale")
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,10 @@ def noisy_depth(depth: np.ndarray, config, rng: np.random.Generator, bank: Noise
             z[edge] = np.nan
     if config.depth_noise_k > 0:
         noise = bank.draw(rng, 1)[..., 0] if bank is not None else rng.standard_normal(z.shape, dtype=np.float32)
+        sigma = config.depth_noise_correlation_px
+        if sigma > 0:
+            # Correlated, still unit variance: a Gaussian blur of unit white noise has std 1 / (2 sqrt(pi) sigma).
+            noise = cv2.GaussianBlur(noise, (0, 0), sigma) * np.float32(2.0 * np.sqrt(np.pi) * sigma)
         z = z + noise * (np.float32(config.depth_noise_k) * z * z)
     if config.hole_fraction > 0:
         field = cv2.GaussianBlur(rng.standard_normal(z.shape, dtype=np.float32), (0, 0), 2.5)
