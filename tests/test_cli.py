@@ -81,6 +81,12 @@ def test_synth_bad_hide_flag(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+def test_synth_bad_noise_correlation(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "r"), "--frames", "2", "--noise-correlation", "-2"]) == 2
+    assert "sensor.depth_noise_correlation_px" in _error_line(capsys)
+    assert not (tmp_path / "r").exists()
+
+
 def test_gap_warning_is_one_line(short_recording, tmp_path, capsys):
     import shutil
 

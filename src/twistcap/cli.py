@@ -76,7 +76,8 @@ def cmd_synth(args) -> int:
     overrides = {"frames": args.frames, "fps": args.fps, "seed": args.seed, "motion": args.motion,
                  "motion_file": str(args.motion_file) if args.motion_file else None,
                  "c3d_start_s": args.c3d_start, "marker_palette": args.palette, "sleeve": args.sleeve,
-                 "sensor.depth_noise_k": args.noise_k, "sensor.gain_amplitude": args.gain,
+                 "sensor.depth_noise_k": args.noise_k,
+                 "sensor.depth_noise_correlation_px": args.noise_correlation, "sensor.gain_amplitude": args.gain,
                  "stereo": True if args.stereo else None, "baseline_m": args.baseline,
                  "parametric.twist_amplitude_deg": args.twist_amplitude, "parametric.twist_hz": args.twist_hz}
     if args.motion_file and not args.motion:
@@ -369,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--palette", choices=["distinct", "shared"], help="six colours, or the same three on both arms")
     p.add_argument("--sleeve", choices=["textured", "plain"])
     p.add_argument("--noise-k", type=float, help="depth noise sigma_z = k z^2 (default 0.0015)")
+    p.add_argument("--noise-correlation", type=float, metavar="PX",
+                   help="correlate the depth noise over a Gaussian of PX pixels, as window-matching sensors do "
+                        "(sigma_z unchanged; default 0: independent per pixel)")
     p.add_argument("--gain", type=float, help="lighting gain amplitude (default 0.3 = +-30%%)")
     p.add_argument("--twist-amplitude", type=float, help="parametric twist amplitude, degrees")
     p.add_argument("--twist-hz", type=float, help="parametric twist frequency, Hz")
