@@ -70,12 +70,12 @@ class SensorConfig:
     depth_scale: float = 5000.0  # stored depth units per metre
 
     def __post_init__(self) -> None:
-        for name in ("depth_noise_k", "depth_noise_correlation_px", "edge_jump_m", "hole_fraction", "color_noise",
-                     "gain_amplitude", "gain_period_s"):
+        for name in ("depth_noise_k", "depth_noise_correlation_px", "edge_jump_m", "color_noise", "gain_amplitude",
+                     "gain_period_s"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"sensor.{name}: must be zero or positive, got {getattr(self, name)!r}")
         if not 0 <= self.hole_fraction < 1:
-            raise InputError(f"sensor.hole_fraction: must be below 1, got {self.hole_fraction!r}")
+            raise InputError(f"sensor.hole_fraction: must be from 0 to below 1, got {self.hole_fraction!r}")
         _positive(self, "depth_scale")
 
 
