@@ -74,7 +74,7 @@ def run_one(name: str, path: Path, method: str, extra: dict | None = None, *, se
     chosen = SETTINGS if settings else {}
     config = load_session_config(path / "markers.toml", **{"twist.method": method, **chosen, **(extra or {})})
     out = OUT / "runs" / f"{path.name}-{method}{TAG if settings else ''}"
-    session = run(open_recording(path), config, out)
+    session = run(open_recording(path), config, out).session
     truth = SynthTruth(path)
     return {"twist": score_twist(out, truth), "markers": score_markers(out, truth), "session": session}
 

@@ -59,11 +59,11 @@ def test_association_window_is_configurable(tmp_path):
 
 def test_tum_needs_intrinsics(tmp_path):
     root = _tum(tmp_path, [1.0], [1.0], camera_json=False)
-    with pytest.raises(InputError, match="--camera tum-fr1"):
+    with pytest.raises(InputError, match=r"camera preset \(tum-fr1"):
         open_recording(root)
     for name in TUM_PRESETS:
         assert open_recording(root, camera=name).camera == TUM_PRESETS[name]
-    with pytest.raises(InputError, match="unknown preset"):
+    with pytest.raises(InputError, match="preset .kinect. is unknown"):
         open_recording(root, camera="kinect")
 
 

@@ -197,7 +197,7 @@ def test_gap_in_numbering_warns_or_fails_with_strict(tmp_path, rng):
     assert any(issubclass(w.category, TwistcapWarning) and "jump from 1 to 3" in str(w.message) for w in caught)
     assert [f.index for f in r] == [0, 1, 3, 4]
     assert r.read(2).time_s == pytest.approx(3 / 15.0)  # time follows the frame number, not the position
-    with pytest.raises(InputError, match="jump from 1 to 3.*--strict"):
+    with pytest.raises(InputError, match="jump from 1 to 3.*strict"):
         open_recording(path, strict=True)
 
 

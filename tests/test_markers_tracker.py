@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from twistcap import InputError
-from twistcap.config import load_session_config
+from twistcap.config import load_session_config, load_toml, to_toml
 from twistcap.errors import TwistcapWarning
 from twistcap.io import open_recording
 from twistcap.markers import FullFrameDetector, MarkerTracker
@@ -104,10 +104,11 @@ def test_adaptive_thresholds_follow_lighting_change(marker_recording):
 
 
 def test_shared_colours_without_hints_need_matching_blob_count(crossing_recording, tmp_path):
-    text = (crossing_recording / "markers.toml").read_text()
-    lines = [line for line in text.splitlines() if not line.startswith("initial_px")]
+    data = load_toml(crossing_recording / "markers.toml")
+    for marker in data["marker"]:
+        del marker["initial_px"]
     cfg_path = tmp_path / "m.toml"
-    cfg_path.write_text("\n".join(lines))
+    cfg_path.write_text(to_toml(data))
     config = load_session_config(cfg_path)
     rec = open_recording(crossing_recording)
     # Left-to-right rule: works when each colour shows exactly one blob per arm.

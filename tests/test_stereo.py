@@ -177,7 +177,7 @@ def test_run_through_stereo_uses_the_joint_fit_and_measures_twist(stereo_recordi
     rmse = {}
     for name, overrides in (("stereo defaults", {}), ("3d fit", {"twist.fit_space": "3d", "twist.frame_gap": 2})):
         config = load_session_config(stereo_recording / "markers.toml", **overrides)
-        session = run(open_recording(stereo_recording), config, tmp_path / name)
+        session = run(open_recording(stereo_recording), config, tmp_path / name).session
         if not overrides:
             assert session["twist_for_sensor"] == {"sensor": "stereo", "fit_space": "joint", "frame_gap": 1,
                                                    "keyframe_max_deg": 15.0, "limb_filter": "off",

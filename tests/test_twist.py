@@ -288,7 +288,7 @@ def test_twist_settings_left_to_the_sensor():
 def run_out(marker_recording, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     config = load_session_config(marker_recording / "markers.toml")
-    session = run(open_recording(marker_recording), config, out)
+    session = run(open_recording(marker_recording), config, out).session
     return out, session
 
 

@@ -1,5 +1,14 @@
-"""twistcap: low-cost motion capture from one RGB-D or stereo camera, with forearm twist from 3D flow."""
+"""twistcap: low-cost motion capture from one RGB-D or stereo camera, with forearm twist from 3D flow.
 
+The Python API in four calls::
+
+    recording = twistcap.open_recording("my_recording")       # a folder: twistcap, TUM or stereo layout
+    config = twistcap.load_config("markers.toml")              # markers, links, stage settings
+    for result in twistcap.process(recording, config): ...     # one FrameResult per frame, as it is decoded
+    result = twistcap.run(recording, config, out="results")    # a RunResult; outputs written when out is given
+"""
+
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
 try:
@@ -10,5 +19,23 @@ except PackageNotFoundError:  # running from a source tree without installation
 from .errors import InputError, ShapeError, TwistcapError  # noqa: E402
 from .types import CameraModel, Flow3D, Frame, MarkerObservation  # noqa: E402
 
-__all__ = ["CameraModel", "Flow3D", "Frame", "InputError", "MarkerObservation", "ShapeError", "TwistcapError",
-           "__version__"]
+# The rest is imported on first use, so that `import twistcap` (and the command line's --help) stays quick.
+_LAZY = {"load_config": ("config", "load_session_config"), "open_recording": ("io.recording", "open_recording"),
+         "Recording": ("io.recording", "Recording"), "Pipeline": ("pipeline", "Pipeline"),
+         "process": ("pipeline", "process"), "run": ("pipeline", "run"), "track": ("pipeline", "track"),
+         "FrameResult": ("results", "FrameResult"), "LinkTwistSeries": ("results", "LinkTwistSeries"),
+         "RunResult": ("results", "RunResult"), "render_example": ("demo", "render_example")}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        value = getattr(import_module(f".{module}", __name__), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'twistcap' has no attribute {name!r}")
+
+
+__all__ = ["CameraModel", "Flow3D", "Frame", "FrameResult", "InputError", "LinkTwistSeries", "MarkerObservation",
+           "Pipeline", "Recording", "RunResult", "ShapeError", "TwistcapError", "__version__", "load_config",
+           "open_recording", "process", "render_example", "run", "track"]

@@ -109,40 +109,14 @@ def to_dict(obj: Any) -> Any:
 
 
 def to_toml(data: dict[str, Any]) -> str:
-    """Minimal TOML writer for config dicts (scalars, lists of scalars, tables, arrays of tables)."""
-    lines: list[str] = []
-    _emit_table(lines, data, prefix="")
-    return "\n".join(lines).strip() + "\n"
+    """TOML text of a config dict (tomli-w); None values, which TOML cannot hold, are left out."""
+    import tomli_w
 
-
-def _scalar(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_scalar(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} as TOML")
-
-
-def _emit_table(lines: list[str], data: dict[str, Any], prefix: str) -> None:
-    tables, arrays = [], []
-    for key, value in data.items():
-        if value is None:
-            continue
+    def drop_none(value: Any) -> Any:
         if isinstance(value, dict):
-            tables.append((key, value))
-        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-            arrays.append((key, value))
-        else:
-            lines.append(f"{key} = {_scalar(value)}")
-    for key, value in tables:
-        name = f"{prefix}{key}"
-        lines += ["", f"[{name}]"]
-        _emit_table(lines, value, prefix=name + ".")
-    for key, items in arrays:
-        for item in items:
-            lines += ["", f"[[{prefix}{key}]]"]
-            _emit_table(lines, item, prefix=f"{prefix}{key}.")
+            return {k: drop_none(v) for k, v in value.items() if v is not None}
+        if isinstance(value, (list, tuple)):
+            return [drop_none(v) for v in value]
+        return value
+
+    return tomli_w.dumps(drop_none(data))

@@ -102,18 +102,27 @@ def _load_session(args):
 
 def cmd_track(args) -> int:
     from ._progress import Progress
+    from ._stop import stop_on_signals
     from .pipeline import track
 
     config = _load_session(args)
     recording = _open(args, config.stereo)
     progress = Progress("tracking", len(recording))
-    session = track(recording, config, args.out, baseline=args.baseline, progress=progress)
+    with stop_on_signals() as stop:
+        result = track(recording, config, args.out, baseline=args.baseline, progress=progress, stop=stop)
     progress.close()
+    session = result.session
     quality = session["quality"]["markers"]
     worst = min(quality.items(), key=lambda kv: kv[1]["tracked_fraction"])
     print(f"tracked {session['frames_processed']} frames at {session['timing']['frames_per_second']} frames/s; "
-          f"lowest detection: {worst[0]} {100 * worst[1]['tracked_fraction']:.1f} %; wrote {args.out}/markers.csv")
+          f"lowest detection: {worst[0]} {100 * worst[1]['tracked_fraction']:.1f} %; wrote {args.out}/markers.csv"
+          + _ended_note(session))
     return 0
+
+
+def _ended_note(session: dict) -> str:
+    return "" if session.get("ended") == "complete" else \
+        f" (stopped early: {session['frames_processed']} of {session['recording']['frames']} frames kept)"
 
 
 def cmd_pick_colors(args) -> int:
@@ -141,25 +150,27 @@ def cmd_pick_colors(args) -> int:
     return 0
 
 
-# --- run / eval / demo -------------------------------------------------------------------------------
+# --- run / eval / demo / batch / export / report ----------------------------------------------------
 def cmd_run(args) -> int:
     from ._progress import Progress
+    from ._stop import stop_on_signals
+    from .config import load_session_config
     from .pipeline import run
 
-    overrides = {"twist.method": args.twist_method, "twist.frame_gap": args.frame_gap}
-    from .config import load_session_config
-
-    config = load_session_config(args.config, **overrides)
+    config = load_session_config(args.config, **{"twist.method": args.twist_method, "twist.frame_gap": args.frame_gap})
     if not config.twist_links:
         raise InputError(f"{args.config}: no [[link]] with twist = true; nothing to measure (use 'twistcap track')")
     recording = _open(args, config.stereo)
     progress = Progress("running", len(recording))
-    session = run(recording, config, args.out, progress=progress)
+    with stop_on_signals() as stop:
+        result = run(recording, config, args.out, progress=progress, stop=stop)
     progress.close()
+    session = result.session
     tw = session["quality"]["twist"]
     parts = ", ".join(f"{k}: twist estimated in {100 * v['estimated_fraction']:.0f} % of frames" for k, v in tw.items())
     print(f"processed {session['frames_processed']} frames at {session['timing']['frames_per_second']} frames/s "
-          f"({config.twist.method}); {parts}; results in {args.out}/ (markers.csv, twist.csv, palm.csv, session.json)")
+          f"({config.twist.method}); {parts}; results in {args.out}/ (markers.csv, twist.csv, palm.csv, session.json)"
+          + _ended_note(session))
     return 0
 
 
@@ -176,62 +187,41 @@ def cmd_eval(args) -> int:
 def cmd_calibrate_stereo(args) -> int:
     import glob
 
-    from .calib.stereo import calibrate_stereo, epipolar_errors, find_corners, parse_board, write_stereo_yaml
-    from .io.images import read_gray
+    from .calib.stereo import calibrate_stereo, parse_board, write_stereo_yaml
 
     left, right = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
-    board = parse_board(args.board)
-    calib = calibrate_stereo(left, right, board, args.square, max_view_error_px=args.max_view_error,
+    if not left or not right:
+        raise InputError(f"--left {args.left!r} and --right {args.right!r}: one of them matched no images")
+    calib = calibrate_stereo(left, right, parse_board(args.board), args.square, max_view_error_px=args.max_view_error,
                              log=lambda m: print(m, file=sys.stderr))
-    used = [(l, r) for l, r in zip(left, right) if Path(l).name in calib.views]
-    pl = [find_corners(read_gray(l), board) for l, _ in used]
-    pr = [find_corners(read_gray(r), board) for _, r in used]
-    epi = epipolar_errors(calib, pl, pr)
     write_stereo_yaml(args.out, calib)
     print(f"calibrated from {len(calib.views)} pairs ({len(calib.rejected)} rejected: "
           f"{', '.join(calib.rejected) or 'none'}): RMS reprojection error {calib.rms:.3f} px, median epipolar error "
-          f"of the rectified corners {float(np.median(epi)):.3f} px, baseline {calib.baseline_m:.4f} m; wrote {args.out}")
+          f"of the rectified corners {calib.epipolar_median_px:.3f} px, baseline {calib.baseline_m:.4f} m; "
+          f"wrote {args.out}")
     return 0
 
 
 def cmd_demo(args) -> int:
     """Render a built-in example, run the whole pipeline on it and score it against its ground truth."""
     from ._progress import Progress
-    from .config import load_session_config, load_synth_config
-    from .evaluation import evaluate, format_evaluation
-    from .io.recording import open_recording
-    from .io.results import write_session
-    from .pipeline import run
-    from .synth import synthesize
+    from .demo import run_demo
+    from .evaluation import format_evaluation
 
-    out = args.out
-    recording_dir, results_dir = out / "recording", out / "results"
-    if recording_dir.exists() and not args.overwrite:
-        print(f"using the recording already in {recording_dir} (--overwrite renders it again)")
-    else:
-        config = load_synth_config(None, frames=args.frames, hide=[{"marker": "R_WRIST", "start": 40, "stop": 50}])
-        progress = Progress("rendering the example", config.frames)
-        synthesize(recording_dir, config, overwrite=True, progress=progress)
-        progress.close()
-    session_config = load_session_config(recording_dir / "markers.toml")
-    recording = open_recording(recording_dir)
-    progress = Progress("running twistcap", len(recording))
-    session = run(recording, session_config, results_dir, progress=progress)
-    progress.close()
-    result = evaluate(results_dir, recording_dir)
-    write_session(results_dir / "eval.json", result)
-    report = None
-    try:
-        from .report import write_report
-
-        report = write_report(results_dir, truth=recording_dir)
-    except ImportError:
-        pass
+    if (args.out / "recording").exists() and not args.overwrite:
+        print(f"using the recording already in {args.out / 'recording'} (--overwrite renders it again)")
+    render, running = Progress("rendering the example", args.frames), Progress("running twistcap", args.frames)
+    demo = run_demo(args.out, frames=args.frames, overwrite=args.overwrite, render_progress=render,
+                    run_progress=running)
+    render.close()
+    running.close()
+    session = demo.run.session
     print(f"twistcap demo: {session['frames_processed']} frames of a synthetic subject (both forearms twisting, "
           f"R_WRIST hidden in frames 40-49) at {session['timing']['frames_per_second']} frames/s")
-    print(format_evaluation(result))
-    print(f"\nresults: {results_dir}/ (markers.csv, twist.csv, palm.csv, session.json, eval.json"
-          + (f", {report.name}" if report else "") + f"); the recording and its ground truth: {recording_dir}/")
+    print(format_evaluation(demo.evaluation))
+    print(f"\nresults: {demo.results}/ (markers.csv, twist.csv, palm.csv, session.json, eval.json"
+          + (f", {demo.report.name}" if demo.report else "") + f"); the recording and its ground truth: "
+          f"{demo.recording}/")
     return 0
 
 
@@ -247,12 +237,7 @@ def cmd_batch(args) -> int:
     for path in args.recordings:
         try:
             recording = open_recording(path, camera=args.camera, stereo=config.stereo)
-            if config.twist_links:
-                session = run(recording, config, args.out / path.name)
-            else:
-                from .pipeline import track
-
-                session = track(recording, config, args.out / path.name)
+            session = run(recording, config, args.out / path.name).session
             print(f"{path.name:<32} {session['frames_processed']:>7} {session['timing']['frames_per_second']:>9}  "
                   f"{args.out / path.name}/")
         except TwistcapError as exc:
@@ -265,69 +250,11 @@ def cmd_batch(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .export import write_c3d, write_csv_wide, write_trc
-    from .io.recording import read_json
-    from .io.results import read_markers_csv
-    from .kinematics import fill_gaps, lowpass
+    from .export.session import export_results
 
-    _, _, names, data = read_markers_csv(args.results / "markers.csv")
-    session = read_json(args.results / "session.json", "session.json")
-    fps = float(session.get("recording", {}).get("fps") or 0)
-    if not fps > 0:
-        raise InputError(f"{args.results / 'session.json'}: no recording fps")
-    x = data["positions"]
-    if args.fill_gaps:
-        x = fill_gaps(x, max_gap=args.fill_gaps)
-    if args.lowpass:
-        x = lowpass(x, fps, args.lowpass)
-    out = args.out or args.results / {"c3d": "markers.c3d", "trc": "markers.trc", "csv": "markers_wide.csv",
-                                      "bvh": "skeleton.bvh", "mot": "angles.mot"}[args.format]
-    if args.format == "bvh":
-        _export_bvh(args.results, session, out, x, names, fps)
-        print(f"wrote {out}: {x.shape[0]} frames, skeleton from the session's links, twist from palm.csv "
-              f"(lab frame, Y up, cm)")
-        return 0
-    if args.format == "mot":
-        rows, cols = _export_mot(args.results, session, out, x, names, fps, args.lowpass)
-        print(f"wrote {out}: {rows} of {x.shape[0]} frames, {', '.join(cols)} (degrees; pro_sup relative to the "
-              f"first frame)")
-        return 0
-    {"c3d": write_c3d, "trc": write_trc, "csv": write_csv_wide}[args.format](out, x, names, fps)
-    missing = float(np.mean(~np.isfinite(x).all(axis=2)))
-    print(f"wrote {out}: {x.shape[0]} frames, {len(names)} markers at {fps:g} Hz "
-          f"({100 * missing:.1f} % samples missing{'' if args.format == 'csv' else '; lab frame, Y up, mm'})")
+    summary = export_results(args.results, args.format, args.out, fill_gaps=args.fill_gaps, lowpass_hz=args.lowpass)
+    print(summary.describe())
     return 0
-
-
-def _session_links(results: Path, session: dict) -> list:
-    from .io.results import session_links
-
-    return session_links(session, str(results / "session.json"))
-
-
-def _export_mot(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float,
-                lowpass_hz: float = 0.0):
-    from .export import write_mot
-    from .io.results import read_twist_csv
-    from .kinematics import arm_angles, lowpass
-
-    twist = read_twist_csv(results / "twist.csv") if (results / "twist.csv").exists() else None
-    columns = arm_angles(x, names, _session_links(results, session), twist)
-    if lowpass_hz:  # the markers were filtered; the twist gets the same filter (elbow flexion follows the markers)
-        columns = {k: lowpass(v, fps, lowpass_hz) if k.startswith("pro_sup_") else v for k, v in columns.items()}
-    return write_mot(out, np.arange(len(x)) / fps, columns), list(columns)
-
-
-def _export_bvh(results: Path, session: dict, out: Path, x: np.ndarray, names: list[str], fps: float) -> None:
-    from .export import link_chains, write_bvh
-    from .io.results import read_palm_csv
-
-    links = _session_links(results, session)
-    palms = {}
-    if (results / "palm.csv").exists():
-        by_link = read_palm_csv(results / "palm.csv", len(x))
-        palms = {(l.from_, l.to): by_link[l.name] for l in links if l.name in by_link}
-    write_bvh(out, x, names, fps, link_chains(links), palms)
 
 
 def cmd_report(args) -> int:

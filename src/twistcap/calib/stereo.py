@@ -38,6 +38,7 @@ class StereoCalibration:
     per_view_errors: np.ndarray | None = None  # (views, 2) left, right RMS in pixels
     views: tuple[str, ...] = ()
     rejected: tuple[str, ...] = ()
+    epipolar_median_px: float | None = None  # median |y_left - y_right| of the rectified corners (calibration)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -58,9 +59,9 @@ def parse_board(text: str) -> tuple[int, int]:
     try:
         cols, rows = (int(x) for x in text.lower().split("x"))
     except ValueError:
-        raise InputError(f"--board: expected COLSxROWS of inner corners, e.g. 9x6, got {text!r}") from None
+        raise InputError(f"board: expected COLSxROWS of inner corners, e.g. 9x6, got {text!r}") from None
     if cols < 2 or rows < 2:
-        raise InputError(f"--board: need at least 2x2 inner corners, got {text!r}")
+        raise InputError(f"board: need at least 2x2 inner corners, got {text!r}")
     return cols, rows
 
 
@@ -91,11 +92,11 @@ def calibrate_stereo(left: list[str | os.PathLike], right: list[str | os.PathLik
     dropped and the calibration is run again (reported in ``rejected``).
     """
     if not square_m > 0:
-        raise InputError(f"--square: must be a positive length in metres, got {square_m}")
+        raise InputError(f"square size: must be a positive length in metres, got {square_m}")
     if len(left) != len(right):
-        raise InputError(f"--left matched {len(left)} images but --right matched {len(right)}; pairs must match")
+        raise InputError(f"{len(left)} left images but {len(right)} right images; pairs must match")
     if not left:
-        raise InputError("--left/--right matched no images")
+        raise InputError("no calibration images (the left and right patterns matched nothing)")
     objp = _object_points(board, square_m)
     views, obj, pts_l, pts_r, size = [], [], [], [], None
     for fl, fr in zip(left, right):
@@ -116,7 +117,7 @@ def calibrate_stereo(left: list[str | os.PathLike], right: list[str | os.PathLik
         pts_r.append(cr)
     if len(views) < min_views:
         raise InputError(f"the {board[0]}x{board[1]} board was found in {len(views)} pair(s); at least {min_views} "
-                         f"are needed (check --board: it counts inner corners)")
+                         f"are needed (check the board size: it counts inner corners)")
     rejected: list[str] = []
     while True:
         calib = _calibrate(obj, pts_l, pts_r, size, views, rejected)
@@ -124,7 +125,9 @@ def calibrate_stereo(left: list[str | os.PathLike], right: list[str | os.PathLik
         limit = max(max_view_error_px, 3.0 * float(np.median(err)))
         bad = [i for i in np.argsort(-err) if err[i] > limit][:1]  # drop the worst one at a time
         if not bad or len(views) - 1 < min_views:
-            return calib
+            from dataclasses import replace
+
+            return replace(calib, epipolar_median_px=float(np.median(epipolar_errors(calib, pts_l, pts_r))))
         i = bad[0]
         log(f"{views[i]}: view reprojection error {err[i]:.2f} px > {limit:.2f} px; rejected")
         rejected.append(views[i])

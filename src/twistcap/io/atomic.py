@@ -46,7 +46,7 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False) -> Ite
         if not path.is_dir():
             raise InputError(f"{path}: exists and is not a folder")
         if any(path.iterdir()) and not overwrite:
-            raise InputError(f"{path}: folder exists and is not empty (use --overwrite to replace it)")
+            raise InputError(f"{path}: folder exists and is not empty (not replaced unless asked to overwrite)")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=path.name + ".", suffix=".partial", dir=path.parent))

@@ -51,5 +51,5 @@ def check_gaps(numbers: list[int], folder: Path, *, strict: bool) -> None:
     a, b = gaps[0]
     message = (f"{folder}: frame numbers jump from {a} to {b}; {missing} frame(s) missing in {len(gaps)} gap(s)")
     if strict:
-        raise InputError(message + " (--strict)")
+        raise InputError(message + " (strict frame numbering)")
     warnings.warn(message + "; continuing with the frames present", TwistcapWarning, stacklevel=3)

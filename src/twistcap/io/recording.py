@@ -183,7 +183,7 @@ def open_recording(path: str | os.PathLike, *, camera: str | None = None, strict
         from .tum import TumRecording
 
         if not max_dt_s > 0:
-            raise InputError(f"--max-dt-ms must be positive, got {max_dt_s * 1000:g}")
+            raise InputError(f"{path}: the colour/depth association window must be positive, got {max_dt_s * 1000:g} ms")
         return TumRecording(path, camera_preset=camera, max_dt_s=max_dt_s)
     if (path / "left").is_dir() or (path / "stereo.yaml").exists():
         from .stereo import StereoRecording

@@ -41,14 +41,16 @@ class MarkerCsvWriter:
 
 
 class TwistCsvWriter:
+    """Streams twist.csv rows (one per frame and twist link)."""
+
     def __init__(self, handle: IO[str]) -> None:
         self.writer = csv.writer(handle, lineterminator="\n")
         self.writer.writerow(TWIST_COLUMNS)
 
-    def write(self, frame: int, time_s: float, link: str, direction: int, rate_deg: float, twist_deg: float,
-              n_flows: int, confidence: float) -> None:
-        self.writer.writerow([frame, f"{time_s:.6f}", link, int(direction), _num(rate_deg, 4), _num(twist_deg, 4),
-                              int(n_flows), _num(confidence, 3)])
+    def write(self, frame: int, time_s: float, estimate) -> None:
+        e = estimate
+        self.writer.writerow([frame, f"{time_s:.6f}", e.link, int(e.direction), _num(e.rate_deg, 4),
+                              _num(e.twist_deg, 4), int(e.n_flows), _num(e.confidence, 3)])
 
 
 PALM_COLUMNS = ["frame", "time_s", "link", "qw", "qx", "qy", "qz", "x_m", "y_m", "z_m"]

@@ -108,7 +108,7 @@ class TumRecording(Recording):
         camera_file = path / "camera.json"
         if camera_preset is not None:
             if camera_preset not in TUM_PRESETS:
-                raise InputError(f"--camera: unknown preset {camera_preset!r} "
+                raise InputError(f"camera preset {camera_preset!r} is unknown "
                                  f"(choose from {', '.join(TUM_PRESETS)})")
             camera = TUM_PRESETS[camera_preset]
             self.camera_source = camera_preset
@@ -119,8 +119,8 @@ class TumRecording(Recording):
         else:
             guess = preset_for(path)
             if guess is None:
-                raise InputError(f"{path}: TUM recording without camera.json; pass --camera "
-                                 f"tum-fr1|tum-fr2|tum-fr3")
+                raise InputError(f"{path}: TUM recording without camera.json; give the camera preset "
+                                 f"(tum-fr1, tum-fr2 or tum-fr3)")
             camera = TUM_PRESETS[guess]
             self.camera_source = f"{guess} (from the folder name)"
         rgb_t, rgb_names = read_tum_list(path / "rgb.txt")

@@ -22,7 +22,7 @@ def fill_gaps(trajectories: np.ndarray, *, max_gap: int = 10, method: str = "cub
     (T, N, 3) float64, a new array. Gaps at the start or end are never extrapolated.
 
     >>> x = np.array([[[0.0, 0, 0]], [[np.nan, 0, 0]], [[2.0, 0, 0]]])
-    >>> fill_gaps(x, method="linear")[1, 0, 0]
+    >>> float(fill_gaps(x, method="linear")[1, 0, 0])
     1.0
     """
     x = np.asarray(trajectories, dtype=np.float64)

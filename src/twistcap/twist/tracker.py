@@ -43,7 +43,9 @@ class TwistEstimate:
     stderr_deg: float
     palm: np.ndarray  # (3, 3) hand frame: the link frame carried along and turned by the twist (NaN if unknown)
     palm_origin: np.ndarray  # (3,) the link's ``to`` marker
-    flow: Flow3D | None = None
+    flow: Flow3D | None = None  # the link's flows from the previous frame (None when not estimated)
+    kept: np.ndarray | None = None  # (M,) bool over ``flow``: the flows the fit used
+    proximal_twist_deg: float = float("nan")  # cumulative twist at the ``from`` end (docs/conventions.md)
 
 
 def _depth_sigmas(flow: Flow3D) -> dict:
