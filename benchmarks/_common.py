@@ -16,7 +16,7 @@ SHARED = Path(os.environ.get("TWISTCAP_SHARED_DATA", ROOT.parent / "shared" / "d
 
 def recording(name: str, **overrides) -> Path:
     """A synthetic recording rendered once per distinct configuration (cached under bench_out/)."""
-    from twistcap.config import load_synth_config
+    from twistcap.synth.config import load_synth_config
     from twistcap.synth import synthesize
 
     # The key covers the overrides and the renderer's source, so a change to either renders anew.

@@ -1,151 +1,207 @@
-"""Twist: the measured angle and the paper's vote on synthetic arms and on arms driven by real motion capture;
-speed of the whole `twistcap run`.
+"""Twist accuracy over the conditions real cameras and arms have, several renders (seeds) each; `run` speed.
 
-    python benchmarks/bench_twist.py [--quick] [--set twist.fit_space=joint ...]
+    python benchmarks/bench_twist.py                     # every condition, 3 seeds, then the speed runs
+    python benchmarks/bench_twist.py --only shading --seeds 2 --jobs 2
+    python benchmarks/bench_twist.py --set twist.fit_space=3d    # an alternative against the printed defaults
+    python benchmarks/bench_twist.py --speed                 # the speed runs alone
 
-``--set KEY=VALUE`` (repeatable) changes a configuration value in every run, to measure an alternative against
-the printed defaults; its runs and results go to names tagged with the settings.
-
-Synthetic: both arms, forearm twist +-70 deg at 0.3, 0.6 and 1.0 Hz while shoulders and elbows move, 30 fps,
-noise as in the marker benchmark (depth 0.0015 z^2, lighting +-30 %). Real motion: the tennis serve (OptiTrack),
-a Qualisys walk and a Vicon walk from ../shared/data/mocap, rendered at 60 fps. Also: an arm that swings and
-bends without twisting (3 s), and a plain sleeve (shape cues only).
+Per condition and link: the gain (slope through the origin of estimated on true rate; mean and range over the
+seeds), rate RMSE, direction over frames with |true rate| >= 1 deg/frame, the 1-s window error (median over
+windows), the largest |twist| for the no-twist motion, marker RMSE. The default RGB-D sensor has depth noise
+sigma_z = 0.0015 z^2 correlated over a 2-px Gaussian (window-matching sensors); the rows marked "independent
+noise" keep the per-pixel noise of earlier versions.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
 import sys
-import time
-from dataclasses import replace
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from _common import OUT, SHARED, recording, save, table
-from twistcap.config import load_session_config
-from twistcap.evaluation import score_markers, score_twist
-from twistcap.io import open_recording
-from twistcap.pipeline import run
-from twistcap.synth import SynthTruth
 
 MOCAP = SHARED / "mocap"
+INDEPENDENT = {"sensor.depth_noise_correlation_px": 0.0}
 
 
-def scenes(quick: bool) -> dict[str, dict]:
-    n = 90 if quick else 180
-    s = {
-        "twist 0.3 Hz": dict(frames=n, **{"parametric.twist_hz": 0.3}),
-        "twist 0.6 Hz": dict(frames=n, **{"parametric.twist_hz": 0.6}),
-        "twist 1.0 Hz": dict(frames=n, **{"parametric.twist_hz": 1.0}),
-        "no twist (3 s)": dict(frames=90, **{"parametric.twist_amplitude_deg": 0.0}),
-        "plain sleeve 0.6 Hz": dict(frames=n, sleeve="plain", **{"parametric.twist_hz": 0.6}),
+def conditions() -> dict[str, dict]:
+    """Condition name -> synth overrides (30 fps, both arms, forearm twist +-70 deg unless said otherwise)."""
+    c = {
+        "0.3 Hz": {"frames": 180, "parametric.twist_hz": 0.3},
+        "0.6 Hz": {"frames": 180, "parametric.twist_hz": 0.6},
+        "1.0 Hz": {"frames": 180, "parametric.twist_hz": 1.0},
+        "no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0},
+        "shading: ambient 0.3, faint sleeve": {"frames": 180, "parametric.twist_hz": 0.6, "lighting.ambient": 0.3,
+                                               "sleeve_contrast": 0.3},
+        "moving light, highlight": {"frames": 180, "parametric.twist_hz": 0.6, "lighting.moving_deg": 40.0,
+                                    "lighting.specular": 0.3, "lighting.ambient": 0.4},
+        "linear profile": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear"},
+        "round section, 12 mm markers": {"frames": 180, "parametric.twist_hz": 0.6, "forearm_section": "round",
+                                         "marker_radius_m": 0.012},
+        "stereo 0.6 Hz": {"frames": 180, "parametric.twist_hz": 0.6, "stereo": True},
+        "stereo 1.0 Hz": {"frames": 180, "parametric.twist_hz": 1.0, "stereo": True},
+        "stereo no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0, "stereo": True},
+        "independent noise 0.6 Hz": {"frames": 180, "parametric.twist_hz": 0.6, **INDEPENDENT},
+        "independent noise 1.0 Hz": {"frames": 180, "parametric.twist_hz": 1.0, **INDEPENDENT},
+        "independent noise, no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0, **INDEPENDENT},
     }
     if MOCAP.exists():
-        s["tennis serve (60 fps)"] = dict(frames=180 if quick else 360, fps=60.0, motion="c3d",
-                                          motion_file=str(MOCAP / "kinematics_tennis_serve.c3d"), c3d_start_s=3.0,
-                                          c3d_azimuth_deg=-60.0, c3d_distance_m=1.5)  # from the serving side
-        s["Qualisys walk (60 fps)"] = dict(frames=100, fps=60.0, motion="c3d", motion_file=str(MOCAP / "Qualisys.c3d"),
-                                           c3d_distance_m=1.3)
-        s["Vicon walk (60 fps)"] = dict(frames=160, fps=60.0, motion="c3d",
-                                        motion_file=str(MOCAP / "Movement_trial.c3d"), c3d_distance_m=1.3)
-    return s
+        c["tennis serve (60 fps)"] = {"frames": 360, "fps": 60.0, "motion": "c3d", "c3d_start_s": 3.0,
+                                      "motion_file": str(MOCAP / "kinematics_tennis_serve.c3d"),
+                                      "c3d_azimuth_deg": -60.0, "c3d_distance_m": 1.5}  # from the serving side
+        c["Qualisys walk (60 fps)"] = {"frames": 100, "fps": 60.0, "motion": "c3d", "c3d_distance_m": 1.3,
+                                       "motion_file": str(MOCAP / "Qualisys.c3d")}
+        c["Vicon walk (60 fps)"] = {"frames": 160, "fps": 60.0, "motion": "c3d", "c3d_distance_m": 1.3,
+                                    "motion_file": str(MOCAP / "Movement_trial.c3d")}
+    return c
 
 
-def _settings(argv: list[str]) -> dict:
-    """``--set KEY=VALUE`` pairs (VALUE read as JSON when it parses, else as text)."""
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in name).strip("_").lower()
+
+
+def run_one(task: tuple) -> dict:
+    """Render (cached) and run one condition and seed; the scores. Runs in a worker process."""
+    name, overrides, seed, settings, tag = task
+    from twistcap import open_recording
+    from twistcap.config import load_session_config
+    from twistcap.evaluation import score_markers, score_twist
+    from twistcap.pipeline import run
+    from twistcap.synth import SynthTruth
+
+    path = recording(f"twist-{_slug(name)}-seed{seed}", seed=seed, **overrides)
+    config = load_session_config(path / "markers.toml", **settings)
+    out = OUT / "runs" / f"{path.name}{tag}"
+    result = run(open_recording(path, stereo=config.stereo), config, out)
+    truth = SynthTruth(path)
+    return {"condition": name, "seed": seed, "twist": score_twist(out, truth), "markers": score_markers(out, truth),
+            "fps": result.session["timing"]["frames_per_second"]}
+
+
+def summarize(runs: list[dict]) -> dict:
+    """Per condition and link: means (and the gain's range) over the seeds."""
+    out: dict = {}
+    for r in runs:
+        for link, t in r["twist"].items():
+            out.setdefault(r["condition"], {}).setdefault(link, []).append(t)
+        out[r["condition"]].setdefault("_markers", []).append(max(m["rmse_mm"] for m in r["markers"].values()))
+    summary = {}
+    for cond, links in out.items():
+        summary[cond] = {"marker_rmse_mm_worst": max(links.pop("_markers"))}
+        for link, ts in links.items():
+            def mean(key):
+                values = [t[key] for t in ts if np.isfinite(t[key])]
+                return float(np.mean(values)) if values else float("nan")
+            gains = [t["gain"] for t in ts]
+            summary[cond][link] = {"seeds": len(ts), "gain": mean("gain"), "gain_min": float(np.nanmin(gains)) if
+                                   np.isfinite(gains).any() else float("nan"),
+                                   "gain_max": float(np.nanmax(gains)) if np.isfinite(gains).any() else float("nan"),
+                                   "rate_rmse_deg": mean("rate_rmse_deg"),
+                                   "rate_rmse_deg_worst": max(t["rate_rmse_deg"] for t in ts),
+                                   "direction_accuracy": mean("direction_accuracy"),
+                                   "window_error_median_deg": mean("window_error_median_deg"),
+                                   "window_error_worst_deg": max((t["window_error_median_deg"] for t in ts
+                                                                  if np.isfinite(t["window_error_median_deg"])),
+                                                                 default=float("nan")),
+                                   "max_abs_twist_deg": max(t["max_abs_twist_deg"] for t in ts),
+                                   "estimated_fraction": mean("estimated_fraction"),
+                                   "mean_abs_true_rate_deg": mean("mean_abs_true_rate_deg")}
+    return summary
+
+
+def print_summary(summary: dict) -> None:
+    rows = []
+    for cond, links in summary.items():
+        for link, s in links.items():
+            if link.startswith("marker"):
+                continue
+            no_twist = "no twist" in cond
+            rows.append((cond, link, s["seeds"],
+                         "-" if no_twist else f"{s['gain']:.3f} ({s['gain_min']:.2f}-{s['gain_max']:.2f})",
+                         f"{s['rate_rmse_deg']:.2f} ({s['rate_rmse_deg_worst']:.2f})",
+                         "-" if no_twist else f"{100 * s['direction_accuracy']:.1f} %",
+                         f"{s['window_error_median_deg']:.1f} ({s['window_error_worst_deg']:.1f})",
+                         f"{s['max_abs_twist_deg']:.1f}" if no_twist else "",
+                         f"{links['marker_rmse_mm_worst']:.2f}", f"{100 * s['estimated_fraction']:.0f} %"))
+    print(table(rows, ("condition", "link", "seeds", "gain mean (range)", "rate RMSE deg/frame mean (worst)",
+                       "direction", "1-s window deg mean (worst)", "max |twist| deg", "marker RMSE mm worst",
+                       "estimated")))
+
+
+def speed(settings: dict, tag: str, repeats: int = 3) -> dict:
+    """`run` on the 0.6 Hz recording (PNG decoding included), interleaved with the same run under the baseline
+    settings (``--speed-baseline``, default: the defaults) in the same process: the ratio is the figure."""
+    from twistcap import open_recording
+    from twistcap.config import load_session_config
+    from twistcap.pipeline import run
+
+    path = recording("twist-0_6_hz-seed0", seed=0, **conditions()["0.6 Hz"])
+    fps: dict[str, list] = {"measured": [], "baseline": []}
+    timing = None
+    for _ in range(repeats):
+        for which, chosen in (("measured", settings), ("baseline", SPEED_BASELINE)):
+            config = load_session_config(path / "markers.toml", **chosen)
+            session = run(open_recording(path), config, OUT / "runs" / f"speed-{which}{tag}").session
+            fps[which].append(session["timing"]["frames_per_second"])
+            if which == "measured":
+                timing = session["timing"]
+    med = {k: statistics.median(v) for k, v in fps.items()}
+    print(f"\nrun speed (0.6 Hz, 180 frames, decoding in a reader thread), median of {repeats} interleaved runs: "
+          f"{med['measured']:.1f} frames/s, {med['measured'] / med['baseline']:.2f}x the baseline "
+          f"{SPEED_BASELINE or 'defaults'} ({med['baseline']:.1f}); ms per frame in the last run: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in timing["ms_per_frame"].items()))
+    return {"frames_per_second": fps, "ratio": med["measured"] / med["baseline"], "timing": timing}
+
+
+def _settings(items: list[str]) -> dict:
     out = {}
-    for flag, item in zip(argv, argv[1:]):
-        if flag == "--set":
-            key, _, value = item.partition("=")
-            try:
-                out[key] = json.loads(value)
-            except json.JSONDecodeError:
-                out[key] = value
+    for item in items:
+        key, _, value = item.partition("=")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
     return out
 
 
-SETTINGS = _settings(sys.argv)
-TAG = "".join(f"-{k}={v}" for k, v in SETTINGS.items())
-
-
-def run_one(name: str, path: Path, method: str, extra: dict | None = None, *, settings: bool = True) -> dict:
-    chosen = SETTINGS if settings else {}
-    config = load_session_config(path / "markers.toml", **{"twist.method": method, **chosen, **(extra or {})})
-    out = OUT / "runs" / f"{path.name}-{method}{TAG if settings else ''}"
-    session = run(open_recording(path), config, out).session
-    truth = SynthTruth(path)
-    return {"twist": score_twist(out, truth), "markers": score_markers(out, truth), "session": session}
+SPEED_BASELINE: dict = {}
 
 
 def main() -> int:
-    quick = "--quick" in sys.argv
-    results = {}
-    for name, overrides in scenes(quick).items():
-        path = recording("twist-" + name.split(" (")[0].replace(" ", "_").replace(".", ""), **overrides)
-        results[name] = {m: run_one(name, path, m) for m in ("fit", "vote")}
-        if name.startswith("plain"):
-            results[name]["fit-parabola"] = run_one(name, path, "fit", {"flow.refine": "parabola",
-                                                                       "flow.shape_weight": 1.0})
-    summary = {}
-    rows = []
-    for name, by_method in results.items():
-        for method, res in by_method.items():
-            for link, t in res["twist"].items():
-                summary.setdefault(name, {}).setdefault(method, {})[link] = t
-                rows.append((name, method, link, f"{100 * t['direction_accuracy']:.1f} %" if t["frames_true_rate_ge_1"]
-                             else "-", f"{t['rate_rmse_deg']:.2f}", f"{t['mean_abs_true_rate_deg']:.2f}",
-                             f"{t['window_error_median_deg']:.1f}", f"{t['max_abs_twist_deg']:.1f}" if
-                             name.startswith("no twist") else "", f"{100 * t['estimated_fraction']:.0f} %"))
-    print(table(rows, ("recording", "method", "link", "direction ok (|true|>=1)", "rate RMSE deg/frame",
-                       "mean |true| deg/frame", "1-s window error median deg", "max |twist| deg",
-                       "estimated")))
-    # The no-twist figure on other renders of the same motion (textures and noise from other seeds).
-    drift = {}
-    for seed in (1, 2, 3, 4):
-        path = recording(f"twist-no_twist-seed{seed}", **scenes(quick)["no twist (3 s)"], seed=seed)
-        res = run_one(f"no twist seed {seed}", path, "fit")["twist"]
-        drift[seed] = {link: t["max_abs_twist_deg"] for link, t in res.items()}
-    print("\nno twist (3 s), other seeds: max |twist| deg " + "; ".join(
-        f"seed {seed} " + " / ".join(f"{v:.1f}" for v in d.values()) for seed, d in drift.items()))
-    summary["no twist (3 s), other seeds"] = drift
-    # The tennis serve on other renders (the fit): its figures sit close to the 0.5 deg/frame limit.
-    if "tennis serve (60 fps)" in scenes(quick):
-        serve = {}
-        for seed in (1, 2):
-            path = recording(f"twist-tennis_serve-seed{seed}", **scenes(quick)["tennis serve (60 fps)"], seed=seed)
-            res = run_one(f"tennis serve seed {seed}", path, "fit")["twist"]
-            serve[seed] = {link: {"rate_rmse_deg": t["rate_rmse_deg"], "direction_accuracy": t["direction_accuracy"],
-                                  "estimated_fraction": t["estimated_fraction"]} for link, t in res.items()}
-        print("tennis serve (60 fps), other seeds: rate RMSE deg/frame (direction) " + "; ".join(
-            f"seed {seed} " + " / ".join(f"{v['rate_rmse_deg']:.2f} ({100 * v['direction_accuracy']:.0f} %)"
-                                         for v in d.values()) for seed, d in serve.items()))
-        summary["tennis serve (60 fps), other seeds"] = serve
-    # Speed of the whole run (decoding included) on the 0.6 Hz recording, fit method, interleaved with the
-    # session-2 configuration (OpenCV's backward check, frame-gap averaging) as the same-run baseline.
-    path = recording("twist-twist_06_Hz", **scenes(quick)["twist 0.6 Hz"])
-    # With --set, the baseline is the defaults instead.
-    measured = "defaults" if not SETTINGS else "with" + TAG.replace("-", " ")
-    base_name, base_extra = ("session-2 configuration", {"twist.keyframe_max_deg": 0, "twist.frame_gap": 2,
-                                                         "flow.lk_back_check": "pyramid"}) if not SETTINGS else ("defaults", {})
-    fps, sessions = {measured: [], base_name: []}, []
-    for _ in range(3):
-        for name, extra, own in ((measured, {}, True), (base_name, base_extra, False)):
-            sess = run_one("twist 0.6 Hz", path, "fit", extra, settings=own)["session"]
-            fps[name].append(sess["timing"]["frames_per_second"])
-            if name == measured:
-                sessions.append(sess)
-    sess = sorted(sessions, key=lambda x: x["timing"]["frames_per_second"])[1]  # the median run
-    timing = sess["timing"]
-    med = {k: statistics.median(v) for k, v in fps.items()}
-    print(f"\nrun speed (twist 0.6 Hz, {sess['frames_processed']} frames, fit, decoding in a reader thread), median "
-          f"of 3 interleaved runs: {measured} {med[measured]:.1f} frames/s, {med[measured] / med[base_name]:.2f}x "
-          f"the {base_name} ({med[base_name]:.1f}); ms per frame in the median run: "
-          + ", ".join(f"{k} {v:.2f}" for k, v in timing["ms_per_frame"].items())
-          + f"; decoding itself {1000 * timing['decode_seconds_in_reader_thread'] / sess['frames_processed']:.2f} "
-          f"ms per frame in the reader thread")
-    save("twist" + TAG, {"summary": summary, "speed": timing, "speed_runs_fps": fps, "settings": SETTINGS})
+    global SPEED_BASELINE
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--only", action="append", default=[], help="conditions whose name contains this (repeatable)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config value for every run")
+    p.add_argument("--speed", action="store_true", help="only the speed runs")
+    p.add_argument("--no-speed", action="store_true", help="skip the speed runs")
+    p.add_argument("--speed-baseline", action="append", default=[], metavar="KEY=VALUE",
+                   help="settings of the speed baseline (default: the defaults)")
+    args = p.parse_args()
+    settings = _settings(args.set)
+    SPEED_BASELINE = _settings(args.speed_baseline)
+    tag = "".join(f"-{k}={v}" for k, v in settings.items())
+    results: dict = {"settings": settings}
+    if not args.speed:
+        chosen = {k: v for k, v in conditions().items() if not args.only or any(o in k for o in args.only)}
+        tasks = [(name, o, seed, settings, tag) for name, o in chosen.items() for seed in range(args.seeds)]
+        if args.jobs > 1:
+            with ProcessPoolExecutor(args.jobs) as pool:
+                runs = list(pool.map(run_one, tasks))
+        else:
+            runs = [run_one(t) for t in tasks]
+        results["runs"] = runs
+        results["summary"] = summarize(runs)
+        print_summary(results["summary"])
+    if not args.no_speed and (args.speed or not args.only):
+        results["speed"] = speed(settings, tag)
+    save("twist" + tag + ("-" + "-".join(_slug(o) for o in args.only) if args.only else ""), results)
     return 0
 
 

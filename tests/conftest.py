@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twistcap.config import load_synth_config
+from twistcap.synth.config import load_synth_config
 from twistcap.synth import synthesize
 
 SHARED_DATA = Path(os.environ.get("TWISTCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))

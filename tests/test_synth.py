@@ -7,7 +7,7 @@ import pytest
 
 from twistcap import InputError
 from twistcap.calib import project, unproject
-from twistcap.config import load_synth_config
+from twistcap.synth.config import load_synth_config
 from twistcap.io import open_recording
 from twistcap.synth import SynthTruth, build_motion, motion_from_c3d, synthesize
 from twistcap.synth.scene import FOREARM_SEMI_AXES
@@ -79,7 +79,7 @@ def test_markers_sit_on_the_skin_outside_the_limb(short_recording):
         for joint in ("ELBOW", "WRIST"):
             k = truth.marker_names.index(f"{side}_{joint}")
             d = np.linalg.norm(truth.marker_centres[:, k] - truth.joints[f"{side}_{joint}"], axis=1)
-            assert np.all(d > max(FOREARM_SEMI_AXES) + 0.02)
+            assert np.all(d > max(FOREARM_SEMI_AXES["elliptic"]) + 0.02)
             assert np.all(d < 0.08)  # a few centimetres off the joint centre, not floating away
 
 
@@ -100,7 +100,8 @@ def test_hidden_marker_and_sensor_effects(tmp_path):
     err = (frames[3].depth - truth.depth(3))[(labels == wall) & np.isfinite(frames[3].depth)]
     z = np.nanmedian(truth.depth(3)[labels == wall])
     assert np.std(err) == pytest.approx(0.0015 * z * z, rel=0.1)
-    assert abs(_neighbour_correlation(frames[3].depth - truth.depth(3), labels == wall)) < 0.1  # per pixel
+    # The default noise is correlated as a window-matching sensor's: a Gaussian of 2 px, exp(-1 / 16) = 0.94.
+    assert _neighbour_correlation(frames[3].depth - truth.depth(3), labels == wall) > 0.85
     # Invalid depth at discontinuities: around each marker's silhouette.
     assert np.isnan(frames[0].depth).mean() > 0.005
 
@@ -112,16 +113,17 @@ def _neighbour_correlation(err: np.ndarray, region: np.ndarray) -> float:
     return float(np.corrcoef(a[both], b[both])[0, 1])
 
 
-def test_correlated_depth_noise_keeps_sigma(tmp_path):
-    # Window-matching sensors share errors between neighbouring pixels: same sigma_z = k z^2, now correlated.
-    path = make_recording(tmp_path, "corr", frames=2, **{"sensor.depth_noise_correlation_px": 1.5})
+@pytest.mark.parametrize("sigma_px, low, high", [(0.0, -0.1, 0.1), (1.5, 0.8, 0.95)])
+def test_depth_noise_correlation_keeps_sigma(tmp_path, sigma_px, low, high):
+    # Window-matching sensors share errors between neighbouring pixels: the same sigma_z = k z^2 either way.
+    path = make_recording(tmp_path, "corr", frames=2, **{"sensor.depth_noise_correlation_px": sigma_px})
     truth = SynthTruth(path)
     frame = open_recording(path).read(1)
     wall = truth.labels(1) == truth.primitive_names.index("wall") + 1
     err = frame.depth - truth.depth(1)
     z = np.nanmedian(truth.depth(1)[wall])
     assert np.nanstd(err[wall]) == pytest.approx(0.0015 * z * z, rel=0.15)
-    assert _neighbour_correlation(err, wall) > 0.8  # a Gaussian of 1.5 px: exp(-1 / (4 * 1.5^2)) = 0.89
+    assert low < _neighbour_correlation(err, wall) < high  # a Gaussian of 1.5 px: exp(-1 / (4 * 1.5^2)) = 0.89
 
 
 def test_sensor_settings_are_checked():

@@ -70,7 +70,7 @@ def _parse_hide(text: str) -> dict:
 
 def cmd_synth(args) -> int:
     from ._progress import Progress
-    from .config import load_synth_config
+    from .synth.config import load_synth_config
     from .synth import synthesize
 
     overrides = {"frames": args.frames, "fps": args.fps, "seed": args.seed, "motion": args.motion,

@@ -25,112 +25,6 @@ from typing import Literal
 from ._configload import from_dict, to_dict, to_toml
 from .errors import InputError
 
-# --- synthetic scenes ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ParametricMotion:
-    """Sinusoidal arm motion (degrees, hertz, metres). Both arms; the left arm is phase-shifted."""
-
-    distance_m: float = 1.45
-    shoulder_height_m: float = -0.12
-    shoulder_half_width_m: float = 0.19
-    upper_arm_length_m: float = 0.29
-    forearm_length_m: float = 0.26
-    shoulder_flexion_deg: float = 20.0
-    abduction_deg: float = 35.0
-    internal_rotation_deg: float = -70.0
-    shoulder_swing_deg: float = 12.0
-    shoulder_hz: float = 0.25
-    elbow_flexion_deg: float = 100.0
-    elbow_amplitude_deg: float = 20.0
-    elbow_hz: float = 0.4
-    twist_amplitude_deg: float = 70.0
-    twist_hz: float = 0.5
-    twist_phase_deg: float = 0.0
-    left_phase_deg: float = 100.0
-    sway_m: float = 0.02
-    sway_hz: float = 0.15
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Simulated sensor effects. Set a value to 0 to switch the effect off."""
-
-    depth_noise_k: float = 0.0015  # sigma_z = k * z^2 (metres)
-    depth_noise_correlation_px: float = 0.0  # 0: independent per pixel; else the noise is correlated over a
-    # Gaussian of this sigma (pixels), sigma_z unchanged - as in sensors that match windows (structured light,
-    # active stereo), whose neighbouring pixels share their errors
-    edge_jump_m: float = 0.04  # depth jump to a 4-neighbour that invalidates a pixel
-    edge_mode: Literal["invalid", "mixed"] = "invalid"  # "mixed": flying pixels between the two depths
-    hole_fraction: float = 0.004  # fraction of pixels in random invalid blobs
-    color_noise: float = 2.0  # standard deviation, 8-bit levels
-    gain_amplitude: float = 0.3  # lighting gain 1 + a * sin(2 pi t / period)
-    gain_period_s: float = 0.0  # 0 = the sequence duration
-    depth_scale: float = 5000.0  # stored depth units per metre
-
-    def __post_init__(self) -> None:
-        for name in ("depth_noise_k", "depth_noise_correlation_px", "edge_jump_m", "color_noise", "gain_amplitude",
-                     "gain_period_s"):
-            if not getattr(self, name) >= 0:
-                raise InputError(f"sensor.{name}: must be zero or positive, got {getattr(self, name)!r}")
-        if not 0 <= self.hole_fraction < 1:
-            raise InputError(f"sensor.hole_fraction: must be from 0 to below 1, got {self.hole_fraction!r}")
-        _positive(self, "depth_scale")
-
-
-@dataclass(frozen=True)
-class HideSpan:
-    """Do not render ``marker`` in frames ``start`` .. ``stop - 1``."""
-
-    marker: str
-    start: int
-    stop: int
-
-
-@dataclass(frozen=True)
-class MarkerColor:
-    """Colour of one synthetic marker as OpenCV HSV (H 0..179, S and V 0..255)."""
-
-    name: str
-    hsv: tuple[int, int, int]
-
-
-@dataclass(frozen=True)
-class SynthConfig:
-    """Everything that defines a synthetic recording (``twistcap synth --config synth.toml``)."""
-
-    frames: int = 90
-    fps: float = 30.0
-    width: int = 640
-    height: int = 480
-    focal_px: float = 525.0
-    seed: int = 0
-    motion: Literal["parametric", "crossing", "csv", "c3d"] = "parametric"
-    motion_file: str = ""
-    c3d_start_s: float = 0.0
-    c3d_up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "+z"
-    c3d_distance_m: float = 0.0  # 0 = fit the arms into the image
-    c3d_in_place: bool = True
-    c3d_azimuth_deg: float = 0.0  # turn the subject about the vertical by this much from facing the camera
-    parametric: ParametricMotion = field(default_factory=ParametricMotion)
-    sensor: SensorConfig = field(default_factory=SensorConfig)
-    marker_radius_m: float = 0.02
-    marker_palette: Literal["distinct", "shared"] = "distinct"
-    marker_colors: tuple[MarkerColor, ...] = ()
-    sleeve: Literal["textured", "plain"] = "textured"
-    sleeve_relief_m: float = 0.0015
-    hide: tuple[HideSpan, ...] = ()
-    stereo: bool = False
-    baseline_m: float = 0.12
-    write_truth_images: bool = True
-
-    def __post_init__(self) -> None:
-        _positive(self, "frames", "fps", "width", "height", "focal_px", "marker_radius_m", "baseline_m")
-        if self.motion in ("csv", "c3d") and not self.motion_file:
-            raise InputError(f"motion = {self.motion!r} needs motion_file")
-
-
 # --- markers, links and the tracker ---------------------------------------------------------------------
 
 
@@ -191,14 +85,14 @@ class TrackerConfig:
     full_frame: bool = False  # baseline: threshold and label the whole image, no prediction
 
     def __post_init__(self) -> None:
-        _positive(self, "min_px", "window_radius_factor", "depth_outlier_m", "init_max_distance_px")
+        check_positive(self, "min_px", "window_radius_factor", "depth_outlier_m", "init_max_distance_px")
         if not 0 <= self.adapt_rate <= 1:
             raise InputError(f"tracker.adapt_rate: must be within 0..1, got {self.adapt_rate}")
         if not (0 < self.alpha <= 1 and 0 <= self.beta <= 2):
             raise InputError("tracker.alpha must be in (0, 1] and tracker.beta in [0, 2]")
 
 
-def _positive(obj: object, *names: str) -> None:
+def check_positive(obj: object, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         if not value > 0:
@@ -226,7 +120,7 @@ class HCHConfig:
     min_points: int = 12  # fewer valid neighbours: no descriptor
 
     def __post_init__(self) -> None:
-        _positive(self, "radius_m", "rings", "height_bins", "height_range_m", "lightness_bins", "lightness_range",
+        check_positive(self, "radius_m", "rings", "height_bins", "height_range_m", "lightness_bins", "lightness_range",
                   "chroma_bins", "chroma_range", "min_points")
         if self.rings > 4:
             raise InputError(f"flow.hch.rings: at most 4, got {self.rings}")
@@ -266,7 +160,7 @@ class FlowConfig:
     stereo_lk_depth_tol_m: float = 0.02  # ... over window pixels within this depth of the centre's
 
     def __post_init__(self) -> None:
-        _positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px",
+        check_positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px",
                   "stereo_lk_half_window_px", "stereo_lk_depth_tol_m")
         if not 0 < self.ratio <= 1:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
@@ -356,7 +250,7 @@ class TwistConfig:
     vote_angle_deg: float = 3.0  # vote: rotation credited per frame (the paper's constant)
 
     def __post_init__(self) -> None:
-        _positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m",
+        check_positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m",
                   "max_lateral_m", "max_lateral_filtered_m", "limb_tolerance_m")
         if self.frame_gap < 1:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
@@ -425,7 +319,7 @@ class SessionConfig:
         return [link for link in self.link if link.twist]
 
 
-def _apply_overrides(data: dict, overrides: dict) -> dict:
+def apply_overrides(data: dict, overrides: dict) -> dict:
     """Set dotted keys (``"twist.method"``) of a TOML dict; None values are skipped."""
     for key, value in overrides.items():
         if value is None:
@@ -440,7 +334,7 @@ def _apply_overrides(data: dict, overrides: dict) -> dict:
 
 def load_session_config(path: str | Path, **overrides) -> SessionConfig:
     """Load ``markers.toml``, then keyword overrides (dotted names); errors name the file and the key."""
-    data = _apply_overrides(load_toml(path), overrides)
+    data = apply_overrides(load_toml(path), overrides)
     if "marker" not in data:
         raise InputError(f"{path}: no [[marker]] table")
     return from_dict(SessionConfig, data, f"{path}:")
@@ -460,12 +354,5 @@ def load_toml(path: str | Path) -> dict:
         raise InputError(f"{path}: cannot read config ({exc.strerror})") from None
 
 
-def load_synth_config(path: str | Path | None = None, **overrides) -> SynthConfig:
-    """SynthConfig from a TOML file (or defaults), then keyword overrides (dotted names allowed)."""
-    data = _apply_overrides(load_toml(path) if path else {}, overrides)
-    return from_dict(SynthConfig, data, f"{path or 'synth config'}:")
-
-
-__all__ = ["FlowConfig", "HCHConfig", "HideSpan", "LinkSpec", "MarkerColor", "MarkerSpec", "ParametricMotion",
-           "SensorConfig", "SessionConfig", "StereoConfig", "SynthConfig", "TrackerConfig", "TwistConfig",
-           "load_session_config", "load_stereo_config", "load_synth_config", "load_toml", "to_dict", "to_toml"]
+__all__ = ["FlowConfig", "HCHConfig", "LinkSpec", "MarkerSpec", "SessionConfig", "StereoConfig", "TrackerConfig",
+           "TwistConfig", "load_session_config", "load_stereo_config", "load_toml", "to_dict", "to_toml"]

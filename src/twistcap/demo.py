@@ -14,7 +14,7 @@ def render_example(path: str | Path, *, frames: int = 90, overwrite: bool = Fals
     """Render the example recording into ``path`` (a twistcap-layout folder with ``markers.toml`` and
     ``truth/``): both forearms twisting while the arms move, R_WRIST hidden for ten frames from frame 40
     (when the recording is that long). Returns the folder."""
-    from .config import load_synth_config
+    from .synth.config import load_synth_config
     from .synth import synthesize
 
     hide = [HIDDEN] if frames > HIDDEN["stop"] else []

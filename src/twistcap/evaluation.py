@@ -25,6 +25,18 @@ def score_markers(out: Path, truth) -> dict:
     return result
 
 
+def gain(estimated: np.ndarray, true: np.ndarray) -> float:
+    """The instrument's gain: the slope, through the origin, of estimated on true rate (least squares; 1.00 is
+    right, below 1 reads the twist low). NaN when the true rate is zero throughout.
+
+    >>> round(gain(np.array([0.9, -1.8, 2.7]), np.array([1.0, -2.0, 3.0])), 3)
+    0.9
+    """
+    ok = np.isfinite(estimated) & np.isfinite(true)
+    denominator = float(np.sum(true[ok] ** 2))
+    return float(np.sum(estimated[ok] * true[ok]) / denominator) if denominator > 0 else float("nan")
+
+
 def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float = 1.0,
                 max_gap_fraction: float = 0.05) -> dict:
     est = read_twist_csv(out / "twist.csv")
@@ -50,6 +62,7 @@ def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float 
                 errors.append(abs(d["twist"][s + w - 1] - d["twist"][s - 1] - np.sum(true_rate[sl])))
         result[link] = {
             "frames": int(len(rate)), "estimated_fraction": float(have[1:].mean()) if len(rate) > 1 else 0.0,
+            "gain": gain(rate[have], true_rate[have]),
             "direction_accuracy": float(direction_ok.mean()) if fast.any() else float("nan"),
             "frames_true_rate_ge_1": int(fast.sum()),
             "rate_rmse_deg": float(np.sqrt(np.mean((rate[have] - true_rate[have]) ** 2))) if have.any() else float("nan"),
@@ -83,10 +96,11 @@ def format_evaluation(result: dict) -> str:
         lines.append(f"{name:<13} {100 * m['detection_rate']:7.2f} %  {m['rmse_mm']:7.2f}")
     if "twist" in result:
         lines.append("")
-        lines.append("link          direction ok   rate RMSE   1-s window error   final error   estimated")
-        lines.append("              (|true|>=1)    deg/frame   median / p90 deg   deg")
+        lines.append("link          gain   direction ok   rate RMSE   1-s window error   final error   estimated")
+        lines.append("                     (|true|>=1)    deg/frame   median / p90 deg   deg")
         for link, t in result["twist"].items():
-            lines.append(f"{link:<13} {100 * t['direction_accuracy']:8.1f} %   {t['rate_rmse_deg']:9.3f}   "
-                         f"{t['window_error_median_deg']:6.2f} / {t['window_error_p90_deg']:6.2f}     "
-                         f"{t['final_twist_error_deg']:+7.2f}     {100 * t['estimated_fraction']:5.1f} %")
+            lines.append(f"{link:<13} {t['gain']:4.2f}   {100 * t['direction_accuracy']:8.1f} %   "
+                         f"{t['rate_rmse_deg']:9.3f}   {t['window_error_median_deg']:6.2f} / "
+                         f"{t['window_error_p90_deg']:6.2f}     {t['final_twist_error_deg']:+7.2f}     "
+                         f"{100 * t['estimated_fraction']:5.1f} %")
     return "\n".join(lines)

@@ -50,7 +50,10 @@ def _truncate(motion: SceneMotion, n: int) -> SceneMotion:
     from dataclasses import replace
 
     arms = tuple(replace(a, shoulder=a.shoulder[:n], elbow=a.elbow[:n], wrist=a.wrist[:n],
-                         forearm_reference=a.forearm_reference[:n]) for a in motion.arms)
+                         forearm_reference=a.forearm_reference[:n],
+                         twist_profile=None if a.twist_profile is None else (a.twist_profile[0],
+                                                                             a.twist_profile[1][:n]))
+                 for a in motion.arms)
     return SceneMotion(motion.fps, arms, motion.torso_origin[:n], motion.torso_rotation[:n])
 
 
@@ -87,7 +90,7 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
     rays = ray_map(camera)
     rng = np.random.default_rng(config.seed + 1)
     bank = NoiseBank(rng, (camera.height, camera.width))
-    background = scene.background()
+    background = scene.background() if scene.static_lighting else None  # a moving light shades the wall anew
     T = motion.n_frames
     started = time.perf_counter()
     render_s = 0.0
@@ -102,7 +105,7 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
         for t in range(T):
             t0 = time.perf_counter()
             prims, owners = scene.primitives(t)
-            result = render(prims, camera, rays, background)
+            result = render(prims, camera, rays, background, scene.lighting(t))
             gain = lighting_gain(t, T, motion.fps, config.sensor)
             color = noisy_color(result.color, gain, config.sensor, rng, bank)
             render_s += time.perf_counter() - t0

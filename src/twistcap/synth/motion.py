@@ -38,6 +38,8 @@ class ArmTrajectory:
     elbow: np.ndarray
     wrist: np.ndarray
     forearm_reference: np.ndarray
+    twist_profile: tuple[np.ndarray, np.ndarray] | None = None  # fractions along the forearm (K,) and the
+    #   sleeve's cumulative twist there (T, K), degrees (motion CSV columns S_TWIST_deg@F); None: not given
 
     @property
     def forearm_axis(self) -> np.ndarray:
@@ -81,7 +83,7 @@ def _rot(axis: np.ndarray, deg: np.ndarray) -> np.ndarray:
 def parametric_motion(config, n_frames: int, fps: float) -> SceneMotion:
     """Sinusoidal shoulder swing, elbow flexion and forearm twist for both arms.
 
-    ``config`` is a :class:`twistcap.config.ParametricMotion`. Angles follow the usual clinical sense:
+    ``config`` is a :class:`twistcap.synth.config.ParametricMotion`. Angles follow the usual clinical sense:
     shoulder flexion lifts the arm forward, abduction sideways, internal rotation turns the flexed
     forearm towards the body, elbow flexion bends the forearm up and forward.
     """
@@ -135,7 +137,7 @@ def _elbow_ik(shoulder: np.ndarray, wrist: np.ndarray, upper: float, fore: float
 def crossing_motion(config, n_frames: int, fps: float) -> SceneMotion:
     """Both forearms sweep across the body in antiphase, so the wrists (and their markers) pass close to
     each other: the right arm lower and nearer the camera. Built to test identities of markers that
-    share a colour. ``config`` is a :class:`twistcap.config.ParametricMotion` (distances, twist);
+    share a colour. ``config`` is a :class:`twistcap.synth.config.ParametricMotion` (distances, twist);
     the sweep uses its ``shoulder_hz`` as the crossing frequency."""
     c = config
     t = np.arange(n_frames) / fps
@@ -162,9 +164,13 @@ def crossing_motion(config, n_frames: int, fps: float) -> SceneMotion:
 
 def motion_from_csv(path: str | Path, fps: float) -> SceneMotion:
     """Motion from a CSV with columns ``time_s`` and, per side S in {R, L}, ``S_SHOULDER_x/y/z``,
-    ``S_ELBOW_x/y/z``, ``S_WRIST_x/y/z`` (metres, camera frame) and ``S_TWIST_deg`` (cumulative twist).
+    ``S_ELBOW_x/y/z``, ``S_WRIST_x/y/z`` (metres, camera frame) and ``S_TWIST_deg`` (cumulative twist of the
+    hand, at the wrist).
 
-    Rows are resampled to ``fps``. At least one side must be complete.
+    Optional ``S_TWIST_deg@F`` columns (F a fraction from 0 at the elbow to 1 at the wrist, e.g.
+    ``R_TWIST_deg@0.5``) give the sleeve's twist along the forearm (``twist_profile = "csv"``); the wrist's is
+    ``S_TWIST_deg``, and the elbow's is 0 unless ``S_TWIST_deg@0`` is given. Rows are resampled to ``fps``.
+    At least one side must be complete.
     """
     path = Path(path)
     try:
@@ -206,13 +212,39 @@ def motion_from_csv(path: str | Path, fps: float) -> SceneMotion:
     new_t = np.arange(0.0, time[-1] - time[0] + 1e-9, 1.0 / fps) + time[0]
     arms = []
     for side, (sh, el, wr, tw) in joints.items():
+        profile = _profile_columns(path, columns, side, column, tw)
         sh, el, wr = (_resample(time, x, new_t) for x in (sh, el, wr))
         tw = np.interp(new_t, time, tw)
         axis = normalize(wr - el)
         carried = transport(axis, np.cross(axis[0], [0.0, -1.0, 0.0]) + [1e-9, 0, 0])
         ref = np.einsum("tij,tj->ti", _rot(axis, tw - tw[0]), carried)
-        arms.append(ArmTrajectory(side, sh, el, wr, ref))
+        if profile is not None:
+            profile = (profile[0], np.stack([np.interp(new_t, time, a) for a in profile[1].T], axis=1))
+        arms.append(ArmTrajectory(side, sh, el, wr, ref, profile))
     return _with_torso(fps, arms)
+
+
+def _profile_columns(path: Path, columns: set, side: str, column, wrist_twist: np.ndarray):
+    """The ``S_TWIST_deg@F`` columns of a motion CSV: (fractions (K,), twist (T, K) degrees) with the wrist's
+    twist at F = 1 and none at F = 0 unless given; None when the CSV has no such column for ``side``."""
+    prefix = f"{side}_TWIST_deg@"
+    knots = {}
+    for name in columns:
+        if name.startswith(prefix):
+            try:
+                f = float(name[len(prefix):])
+            except ValueError:
+                raise InputError(f"{path}: column {name!r}: expected {prefix}F with F a number from 0 to 1") from None
+            if not 0 <= f < 1:
+                raise InputError(f"{path}: column {name!r}: F must be from 0 to below 1 (the wrist's twist is "
+                                 f"{side}_TWIST_deg)")
+            knots[f] = column(name)
+    if not knots:
+        return None
+    knots.setdefault(0.0, np.zeros_like(wrist_twist))
+    knots[1.0] = wrist_twist
+    fractions = np.array(sorted(knots))
+    return fractions, np.stack([knots[f] for f in fractions], axis=1)
 
 
 def _with_torso(fps: float, arms: list[ArmTrajectory], up: np.ndarray | None = None) -> SceneMotion:

@@ -7,16 +7,25 @@ ray parameter of a hit is its depth Z.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..types import CameraModel
 from .textures import sample_bilinear
 
-LIGHT_DIRECTION = np.array([-0.35, -0.55, -0.75]) / np.linalg.norm([-0.35, -0.55, -0.75])
-AMBIENT = 0.5
-DIFFUSE = 0.5
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """A directional light (unit ``direction`` towards it, camera frame) with an ambient share and an optional
+    white Blinn-Phong highlight (see :class:`twistcap.synth.config.LightingConfig`)."""
+
+    direction: np.ndarray = field(default_factory=lambda: np.array([-0.35, -0.55, -0.75]) / np.linalg.norm(
+        [-0.35, -0.55, -0.75]))
+    ambient: float = 0.5
+    specular: float = 0.0
+    shininess: float = 30.0
 
 
 @dataclass(eq=False)
@@ -38,6 +47,9 @@ class Primitive:
     texture: np.ndarray | None = None  # (Ht, Wt, 3) float32
     texture_period_m: float = 0.2  # box / wall planar mapping period
     relief: np.ndarray | None = None  # cylinder: (Hr, Wr) metres, rows along x, columns around
+    section_twist: tuple[np.ndarray, np.ndarray] | None = None  # cylinder: (x knots (K,) metres, angles (K,)
+    #   radians): the cross-section at x is turned about local x by the interpolated angle (a twist that varies
+    #   along the limb); None: rigid
     name: str = ""
     static: bool = False  # never moves: taken from ``background`` when one is given
 
@@ -82,8 +94,11 @@ def _local_rays(prim: Primitive, xn: np.ndarray, yn: np.ndarray) -> tuple[np.nda
     return o, d
 
 
-def _solve_ellipse(o, d, ay, az):
-    oy, oz = o[1] / ay, o[2] / az
+def _solve_ellipse(o, d, ay, az, o_turned=None):
+    """Ray parameter of the nearer hit with the elliptic cylinder y^2/ay^2 + z^2/az^2 = 1 (NaN: miss);
+    ``o_turned`` replaces the origin's y, z where the section is turned per ray."""
+    oo = o if o_turned is None else o_turned
+    oy, oz = oo[1] / ay, oo[2] / az
     dy, dz = d[1] / ay, d[2] / az
     A = dy * dy + dz * dz
     B = 2.0 * (oy * dy + oz * dz)
@@ -91,6 +106,20 @@ def _solve_ellipse(o, d, ay, az):
     disc = B * B - 4.0 * A * C
     with np.errstate(invalid="ignore", divide="ignore"):
         return (-B - np.sqrt(disc)) / (2.0 * A)
+
+
+def _section_angle(prim: Primitive, x: np.ndarray) -> np.ndarray:
+    """The cross-section's turn (radians) at local x (0 when the cylinder is rigid)."""
+    if prim.section_twist is None:
+        return np.zeros(np.shape(x))
+    xs, angles = prim.section_twist
+    return np.interp(x, xs, angles)
+
+
+def _turn(v, angle):
+    """(x, y, z) turned by ``angle`` about local x (element-wise arrays)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return (v[0], c * v[1] - s * v[2], s * v[1] + c * v[2])
 
 
 def _intersect(prim: Primitive, xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
@@ -115,46 +144,50 @@ def _intersect(prim: Primitive, xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
                 tmin = np.maximum(tmin, np.minimum(t1, t2))
                 tmax = np.minimum(tmax, np.maximum(t1, t2))
             t = np.where((tmax >= tmin) & (tmin > 0), tmin, np.nan)
-        else:  # elliptic cylinder with end caps and optional relief
+        else:  # elliptic cylinder with end caps, optional relief and optional twist along it
             L, ay, az = prim.dims
-            t = _solve_ellipse(o, d, ay, az)
-            x = o[0] + t * d[0]
+            alpha = _section_angle(prim, np.full(xn.shape, 0.5 * L))
+            for _ in range(1 if prim.section_twist is None else 4):  # the section turned where the ray hits it
+                t = _solve_ellipse(o, _turn(d, -alpha), ay, az, _turn(o, -alpha))
+                x = o[0] + t * d[0]
+                alpha = np.where(np.isfinite(x), _section_angle(prim, x), alpha)
             t = np.where((x >= 0) & (x <= L), t, np.nan)
             if prim.relief is not None:
                 hit = np.isfinite(t)
-                h = _relief_at(prim, o, d, t, hit)
-                t2 = _solve_ellipse(o, d, ay + h, az + h)
+                h = _relief_at(prim, o, d, t, hit, alpha)
+                t2 = _solve_ellipse(o, _turn(d, -alpha), ay + h, az + h, _turn(o, -alpha))
                 x2 = o[0] + t2 * d[0]
                 t = np.where(hit & np.isfinite(t2) & (x2 >= 0) & (x2 <= L), t2, t)
             for plane in (0.0, L):
                 tc = (plane - o[0]) / d[0]
-                yc = (o[1] + tc * d[1]) / ay
-                zc = (o[2] + tc * d[2]) / az
+                a_cap = _section_angle(prim, np.full(xn.shape, plane))
+                yz = _turn((o[0] + tc * d[0], o[1] + tc * d[1], o[2] + tc * d[2]), -a_cap)
+                yc, zc = yz[1] / ay, yz[2] / az
                 cap = (yc * yc + zc * zc <= 1.0) & (tc > 0)
                 t = np.where(cap & ~(t <= tc), tc, t)
         t = np.where(t > 0, t, np.nan)
     return t.astype(np.float32)
 
 
-def _relief_at(prim: Primitive, o, d, t, hit) -> np.ndarray:
+def _relief_at(prim: Primitive, o, d, t, hit, alpha) -> np.ndarray:
     L = prim.dims[0]
     relief = prim.relief
     tt = np.where(hit, t, 0.0)
-    x = o[0] + tt * d[0]
-    phi = np.arctan2((o[2] + tt * d[2]) / prim.dims[2], (o[1] + tt * d[1]) / prim.dims[1])
-    rows = np.clip(x / L, 0, 1) * (relief.shape[0] - 1)
+    p = _turn((o[0] + tt * d[0], o[1] + tt * d[1], o[2] + tt * d[2]), -alpha)
+    phi = np.arctan2(p[2] / prim.dims[2], p[1] / prim.dims[1])
+    rows = np.clip(p[0] / L, 0, 1) * (relief.shape[0] - 1)
     cols = (phi / (2 * np.pi) % 1.0) * relief.shape[1]
-    return np.where(hit, sample_bilinear(relief, rows.ravel(), cols.ravel()).reshape(x.shape), 0.0)
+    return np.where(hit, sample_bilinear(relief, rows.ravel(), cols.ravel()).reshape(p[0].shape), 0.0)
 
 
-def _shade(prim: Primitive, xn: np.ndarray, yn: np.ndarray, depth: np.ndarray) -> np.ndarray:
+def _shade(prim: Primitive, xn: np.ndarray, yn: np.ndarray, depth: np.ndarray, light: Lighting) -> np.ndarray:
     """Shaded colour (N, 3) for the pixels (N,) this primitive owns."""
     n = len(xn)
+    cam = np.stack([xn * depth, yn * depth, depth], axis=-1).astype(np.float64)
     if prim.kind == "wall":
         normal_cam = np.tile([0.0, 0.0, -1.0], (n, 1))
         p = np.stack([xn * depth - prim.t[0], yn * depth - prim.t[1]], axis=-1)  # wall coordinates
     else:
-        cam = np.stack([xn * depth, yn * depth, depth], axis=-1).astype(np.float64)
         p = (cam - prim.t) @ prim.R
         if prim.kind == "sphere":
             nl = p
@@ -165,15 +198,26 @@ def _shade(prim: Primitive, xn: np.ndarray, yn: np.ndarray, depth: np.ndarray) -
             nl[np.arange(n), axis] = np.sign(p[np.arange(n), axis])
         else:
             L, ay, az = prim.dims
-            nl = np.stack([np.zeros(n), p[:, 1] / ay**2, p[:, 2] / az**2], axis=-1)
+            alpha = _section_angle(prim, p[:, 0])
+            q = np.stack(_turn(p.T, -alpha), axis=-1)  # in the (turned) cross-section's frame
+            nl = np.stack([np.zeros(n), q[:, 1] / ay**2, q[:, 2] / az**2], axis=-1)
+            nl = np.stack(_turn(nl.T, alpha), axis=-1)
             on_cap = (p[:, 0] < 1e-4) | (p[:, 0] > L - 1e-4)
             nl[on_cap] = np.stack([np.where(p[on_cap, 0] < L / 2, -1.0, 1.0), np.zeros(on_cap.sum()),
                                    np.zeros(on_cap.sum())], axis=-1)
+            p = q
         nl = nl / (np.linalg.norm(nl, axis=1, keepdims=True) + 1e-12)
         normal_cam = nl @ prim.R.T
-    shade = AMBIENT + DIFFUSE * np.clip(normal_cam @ LIGHT_DIRECTION, 0.0, None)
-    albedo = _albedo(prim, p, n)
-    return (albedo * shade[:, None]).astype(np.float32)
+    lambert = np.clip(normal_cam @ light.direction, 0.0, None)
+    shade = light.ambient + (1.0 - light.ambient) * lambert
+    color = _albedo(prim, p, n) * shade[:, None]
+    if light.specular > 0:
+        view = -cam / (np.linalg.norm(cam, axis=1, keepdims=True) + 1e-12)
+        half = view + light.direction
+        half /= np.linalg.norm(half, axis=1, keepdims=True) + 1e-12
+        highlight = light.specular * np.clip(np.sum(normal_cam * half, axis=1), 0.0, None) ** light.shininess
+        color = color + (highlight * (lambert > 0))[:, None]
+    return np.clip(color, 0.0, None).astype(np.float32)
 
 
 def _albedo(prim: Primitive, p: np.ndarray, n: int) -> np.ndarray:
@@ -200,7 +244,7 @@ def _albedo(prim: Primitive, p: np.ndarray, n: int) -> np.ndarray:
 
 
 def render(primitives: list[Primitive], camera: CameraModel, rays: np.ndarray,
-           background: RenderResult | None = None) -> RenderResult:
+           background: RenderResult | None = None, lighting: Lighting | None = None) -> RenderResult:
     """Render depth, primitive labels and shaded colour.
 
     Parameters
@@ -210,8 +254,11 @@ def render(primitives: list[Primitive], camera: CameraModel, rays: np.ndarray,
     rays : (H, W, 2) float32
         Normalised coordinates of the pixel centres (:func:`twistcap.calib.ray_map`).
     background
-        A render of the static primitives alone (same list order); they are then not traced again.
+        A render of the static primitives alone (same list order, same lighting); they are then not traced again.
+    lighting
+        The light (default :class:`Lighting`).
     """
+    lighting = lighting or Lighting()
     H, W = camera.height, camera.width
     if background is None:
         zbuf = np.full((H, W), np.inf, dtype=np.float32)
@@ -239,5 +286,6 @@ def render(primitives: list[Primitive], camera: CameraModel, rays: np.ndarray,
         if not mask.any():
             continue
         sub = rays[v0:v1, u0:u1]
-        color[v0:v1, u0:u1][mask] = _shade(prim, sub[..., 0][mask], sub[..., 1][mask], zbuf[v0:v1, u0:u1][mask])
+        color[v0:v1, u0:u1][mask] = _shade(prim, sub[..., 0][mask], sub[..., 1][mask], zbuf[v0:v1, u0:u1][mask],
+                                            lighting)
     return RenderResult(zbuf, labels, color)

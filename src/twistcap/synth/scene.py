@@ -17,13 +17,14 @@ from ..errors import InputError
 from ..geometry import axis_angle_matrix, frame_from_axis, normalize, rigid, transport
 from ..types import CameraModel
 from .motion import SceneMotion
-from .render import Primitive
+from .render import Lighting, Primitive
 from .textures import hsv_to_rgb01, patch_texture, relief_map
 
 UPPER_ARM_RADIUS = 0.042
 SHOULDER_SPHERE = 0.05
 ELBOW_SPHERE = 0.042
-FOREARM_SEMI_AXES = (0.036, 0.028)  # along the material reference (radial-ulnar), and across it
+FOREARM_SEMI_AXES = {"elliptic": (0.036, 0.028),  # along the material reference (radial-ulnar), and across it
+                     "round": (0.032, 0.032)}
 HAND_HALF = (0.085, 0.042, 0.016)
 HAND_GAP = 0.012
 TORSO_HALF = (0.16, 0.26, 0.11)  # right, up, forward
@@ -69,6 +70,10 @@ class SceneModel:
         self.arm_frames: dict[str, dict[str, np.ndarray]] = {}
         self.joints: dict[str, np.ndarray] = {}
         self.twist_increments_deg: dict[str, np.ndarray] = {}
+        self.semi_axes = FOREARM_SEMI_AXES[config.forearm_section]
+        # Non-rigid sleeves: per side, the fractions along the forearm (K,) and the sleeve's twist there (T, K),
+        # radians from frame 0; the sleeve is then drawn in the untwisted frame with its sections turned.
+        self.sleeve_profiles: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for arm in motion.arms:
             self._arm(arm)
         self._check_hide()
@@ -88,8 +93,10 @@ class SceneModel:
         for side in ("R", "L"):
             if c.sleeve == "textured":
                 # 512 texels around (~0.4 mm) and along (~0.5 mm); patches of ~1 cm.
-                self.sleeve_texture[side] = patch_texture(rng, (512, 512), n_colors=7, scale_px=22,
-                                                          max_saturation=70, shading_std=0.15)
+                texture = patch_texture(rng, (512, 512), n_colors=7, scale_px=22, max_saturation=70,
+                                        shading_std=0.15)
+                mean = texture.mean(axis=(0, 1))
+                self.sleeve_texture[side] = np.clip(mean + c.sleeve_contrast * (texture - mean), 0.0, 1.0)
             else:
                 self.sleeve_texture[side] = None
             self.sleeve_relief[side] = (relief_map(rng, (256, 256), amplitude_m=c.sleeve_relief_m)
@@ -124,6 +131,10 @@ class SceneModel:
         self.bodies += [f"{s}_UPPERARM", f"{s}_FOREARM"]
         self.joints.update({f"{s}_SHOULDER": arm.shoulder, f"{s}_ELBOW": arm.elbow, f"{s}_WRIST": arm.wrist})
         self.twist_increments_deg[f"{s}_FOREARM"] = arm.twist_increments_deg()
+        if self.config.twist_profile != "rigid":
+            self.sleeve_profiles[s] = self._sleeve_profile(arm)
+            self.bodies.append(f"{s}_SLEEVE")
+            self.body_poses[f"{s}_SLEEVE"] = rigid(P, arm.elbow)
 
         # Shoulder marker on the acromion: up and a little forward of the joint, fixed to the torso.
         Rt = self.motion.torso_rotation
@@ -140,8 +151,8 @@ class SceneModel:
             turn = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(tilt_deg))
             return turn @ local
 
-        el_local = camera_side(arm.elbow, 12.0) * (max(ELBOW_SPHERE, *FOREARM_SEMI_AXES) + r_m + MARKER_CLEARANCE)
-        wr_local = camera_side(arm.wrist, -8.0) * (max(FOREARM_SEMI_AXES) + r_m + MARKER_CLEARANCE)
+        el_local = camera_side(arm.elbow, 12.0) * (max(ELBOW_SPHERE, *self.semi_axes) + r_m + MARKER_CLEARANCE)
+        wr_local = camera_side(arm.wrist, -8.0) * (max(self.semi_axes) + r_m + MARKER_CLEARANCE)
         el_centre = arm.elbow + np.einsum("tij,j->ti", P, el_local)
         wr_centre = arm.wrist + np.einsum("tij,j->ti", P, wr_local)
         for joint, centre, rot in (("SHOULDER", sh_centre, Rt), ("ELBOW", el_centre, P), ("WRIST", wr_centre, P)):
@@ -149,6 +160,26 @@ class SceneModel:
             self.markers.append(MarkerTrack(name, joint, s, self._marker_color(s, joint), centre, rot))
             self.bodies.append(f"marker:{name}")
             self.body_poses[f"marker:{name}"] = rigid(rot, centre)
+
+    def _sleeve_profile(self, arm) -> tuple[np.ndarray, np.ndarray]:
+        """Fractions along the forearm (K,) and the sleeve's twist there (T, K), radians from frame 0: linear
+        from none at the elbow to the hand's twist at the wrist, or the motion CSV's profile."""
+        twist = np.radians(np.cumsum(arm.twist_increments_deg()))  # the hand's (wrist's) twist from frame 0
+        if self.config.twist_profile == "linear":
+            return np.array([0.0, 1.0]), np.stack([np.zeros_like(twist), twist], axis=1)
+        if arm.twist_profile is None:
+            raise InputError(f"twist_profile = 'csv': the motion CSV has no {arm.side}_TWIST_deg@F columns")
+        fractions, angles_deg = arm.twist_profile
+        return fractions, np.radians(angles_deg - angles_deg[:1])
+
+    def lighting(self, frame: int) -> Lighting:
+        """The light of ``frame`` (it may move during the recording)."""
+        c = self.config.lighting
+        return Lighting(c.light_at(frame, self.T, self.motion.fps), c.ambient, c.specular, c.shininess)
+
+    @property
+    def static_lighting(self) -> bool:
+        return self.config.lighting.moving_deg == 0
 
     def _check_hide(self) -> None:
         names = {m.name for m in self.markers}
@@ -168,7 +199,7 @@ class SceneModel:
         for k, p in enumerate(prims):
             if not p.static:
                 p.dims = tuple(0.0 for _ in p.dims)
-        return render(prims, self.camera, ray_map(self.camera))
+        return render(prims, self.camera, ray_map(self.camera), lighting=self.lighting(0))
 
     def hidden(self, name: str, frame: int) -> bool:
         return any(s.marker == name and s.start <= frame < s.stop for s in self.config.hide)
@@ -214,9 +245,14 @@ class SceneModel:
             add(Primitive("sphere", M, arm.elbow[frame], (ELBOW_SPHERE,),
                           albedo=self.upper_albedo, name=f"{s}_elbow"), f"{s}_FOREARM")
             sleeve = self.sleeve_texture[s]
-            add(Primitive("cylinder", M, arm.elbow[frame], (fore_len, *FOREARM_SEMI_AXES), texture=sleeve,
+            frame_R, body, section = M, f"{s}_FOREARM", None
+            if s in self.sleeve_profiles:  # drawn untwisted, each section turned by the profile
+                fractions, angles = self.sleeve_profiles[s]
+                frame_R, body, section = fr["forearm_untwisted"][frame], f"{s}_SLEEVE", (fractions * fore_len,
+                                                                                          angles[frame])
+            add(Primitive("cylinder", frame_R, arm.elbow[frame], (fore_len, *self.semi_axes), texture=sleeve,
                           albedo=None if sleeve is not None else self.plain_sleeve_albedo,
-                          relief=self.sleeve_relief[s], name=f"{s}_forearm"), f"{s}_FOREARM")
+                          relief=self.sleeve_relief[s], section_twist=section, name=f"{s}_forearm"), body)
             hand_centre = arm.elbow[frame] + M @ np.array([fore_len + HAND_GAP + HAND_HALF[0], 0.0, 0.0])
             add(Primitive("box", M, hand_centre, HAND_HALF, albedo=self.glove_albedo, name=f"{s}_hand"),
                 f"{s}_FOREARM")

@@ -42,10 +42,10 @@ class StereoRecordingWriter:
         return self
 
     def add_stereo(self, number: int, left_color: np.ndarray, scene, rays, gain: float, rng) -> None:
-        if self._background is None:
+        if self._background is None and scene.static_lighting:
             self._background = scene.background(self.right_from_left)
         prims, _ = scene.primitives(number, self.right_from_left)
-        right = render(prims, self.camera, rays, self._background)
+        right = render(prims, self.camera, rays, self._background, scene.lighting(number))
         right_color = noisy_color(right.color, gain, self.config.sensor, rng)
         write_png(self.root / "left" / f"{number:06d}.png", left_color, rgb=True)
         write_png(self.root / "right" / f"{number:06d}.png", right_color, rgb=True)

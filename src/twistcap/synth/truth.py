@@ -55,6 +55,15 @@ class TruthWriter:
         body_index = {b: i for i, b in enumerate(sc.bodies)}
         poses = np.stack([sc.body_poses[b] for b in sc.bodies], axis=1)
         twist_links = sorted(sc.twist_increments_deg)
+        # The twist at the proximal (elbow) end: the whole sleeve's when it is rigid, else its profile's first knot.
+        proximal = {link: np.degrees(sc.sleeve_profiles[link[0]][1][:, 0]) if link[0] in sc.sleeve_profiles
+                    else np.cumsum(sc.twist_increments_deg[link]) for link in twist_links}
+        sleeves = {}
+        for side, (fractions, angles) in sc.sleeve_profiles.items():
+            arm = sc.motion.arm(side)
+            sleeves[f"sleeve_{side}_fractions"] = fractions
+            sleeves[f"sleeve_{side}_angles"] = angles
+            sleeves[f"sleeve_{side}_length"] = np.linalg.norm(arm.wrist - arm.elbow, axis=1)
         np.savez_compressed(
             self.root / "scene.npz",
             body_names=np.array(sc.bodies), body_poses=poses,
@@ -65,7 +74,7 @@ class TruthWriter:
             joint_names=np.array(sorted(sc.joints)), joints=np.stack([sc.joints[j] for j in sorted(sc.joints)], 1),
             twist_links=np.array(twist_links),
             twist_increments_deg=np.stack([sc.twist_increments_deg[k] for k in twist_links], 1),
-            fps=sc.motion.fps)
+            twist_proximal_deg=np.stack([proximal[k] for k in twist_links], 1), fps=sc.motion.fps, **sleeves)
         with open(self.root / "markers.csv", "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["frame", "time_s", "marker", "x_m", "y_m", "z_m", "n_px"])
@@ -98,6 +107,9 @@ class SynthTruth:
     marker_n_px : (T, N) visible pixels per marker
     joints : dict name -> (T, 3)
     twist_increments_deg : dict link -> (T,)
+        Increments of the twist at the link's distal (wrist) end, what the hand follows.
+    twist_proximal_deg : dict link -> (T,)
+        Cumulative twist at the proximal (elbow) end: the same as the distal one for a rigid sleeve.
     """
 
     def __init__(self, recording: str | Path) -> None:
@@ -116,6 +128,13 @@ class SynthTruth:
             self.joints = {str(n): data["joints"][:, k] for k, n in enumerate(data["joint_names"])}
             self.twist_increments_deg = {str(n): data["twist_increments_deg"][:, k]
                                          for k, n in enumerate(data["twist_links"])}
+            self.twist_proximal_deg = {str(n): data["twist_proximal_deg"][:, k] if "twist_proximal_deg" in data
+                                       else np.cumsum(data["twist_increments_deg"][:, k])
+                                       for k, n in enumerate(data["twist_links"])}
+            self.sleeves = {k.split("_")[1]: (data[f"sleeve_{k.split('_')[1]}_fractions"],
+                                              data[f"sleeve_{k.split('_')[1]}_angles"],
+                                              data[f"sleeve_{k.split('_')[1]}_length"])
+                            for k in data.files if k.startswith("sleeve_") and k.endswith("_fractions")}
             self.fps = float(data["fps"])
         self.n_frames = self.body_poses.shape[0]
 
@@ -154,6 +173,18 @@ class SynthTruth:
         end = np.full_like(start, np.nan)
         for b in np.unique(body[body >= 0]):
             sel = body == b
+            name = self.body_names[b]
+            if name.endswith("_SLEEVE") and name[0] in self.sleeves:  # each section turns by its own twist
+                fractions, angles, length = self.sleeves[name[0]]
+                local = start[sel] @ self.body_poses[frame_a, b][:3, :3] - \
+                    self.body_poses[frame_a, b][:3, 3] @ self.body_poses[frame_a, b][:3, :3]
+                f = local[:, 0] / length[frame_a]
+                turn = np.interp(f, fractions, angles[frame_b]) - np.interp(f, fractions, angles[frame_a])
+                c, s = np.cos(turn), np.sin(turn)
+                local = np.stack([local[:, 0], c * local[:, 1] - s * local[:, 2], s * local[:, 1] + c * local[:, 2]],
+                                 axis=1)
+                end[sel] = local @ self.body_poses[frame_b, b][:3, :3].T + self.body_poses[frame_b, b][:3, 3]
+                continue
             rel = self.body_poses[frame_b, b] @ np.linalg.inv(self.body_poses[frame_a, b])
             end[sel] = start[sel] @ rel[:3, :3].T + rel[:3, 3]
         return start, end
