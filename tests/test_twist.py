@@ -168,13 +168,19 @@ def test_joint_fit_kernel_matches_numpy_reference(rng):
     B = rng.normal(size=(n, 3, 3))
     ws = rng.uniform(0.1, 1.0, n)
     inliers = rng.random(n) > 0.2
-    H, rhs, r, Jtg, gtr, gg = np.zeros((6, 6)), np.zeros(6), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros(n), np.zeros(n)
-    kernel(d, s, s_meas, R, t, end, B, ws, inliers, True, H, rhs, r, Jtg, gtr, gg)
-    for got, want in zip((H, rhs, r, Jtg, gtr, gg), normal_equations(d, s, s_meas, R, t, end, B, ws, inliers)):
-        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
-    H_before = H.copy()
-    kernel(d, s, s_meas, R, t, end, B, ws, ~inliers, False, H, rhs, r, Jtg, gtr, gg)  # residuals only
-    np.testing.assert_array_equal(H, H_before)
+    axis, centre = normalize(np.array([1.0, 0.1, 0.05])), np.array([-0.1, 0.01, 1.25])
+    xi = rng.uniform(-0.4, 0.4, n)  # positions along the link: the profile's column is exercised too
+    for gamma in (0.0, np.radians(3.0)):
+        H, rhs, r, Jtg, gtr, gg = np.zeros((7, 7)), np.zeros(7), np.zeros((n, 4)), np.zeros((n, 7)), np.zeros(n), \
+            np.zeros(n)
+        kernel(d, s, s_meas, R, t, end, B, ws, inliers, True, H, rhs, r, Jtg, gtr, gg, axis, centre, xi, gamma)
+        want = normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, axis, centre, xi, gamma)
+        for got, expected in zip((H, rhs, r, Jtg, gtr, gg), want):
+            np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12)
+        H_before = H.copy()
+        kernel(d, s, s_meas, R, t, end, B, ws, ~inliers, False, H, rhs, r, Jtg, gtr, gg, axis, centre, xi,
+               gamma)  # residuals only
+        np.testing.assert_array_equal(H, H_before)
 
 
 def test_limb_axis_from_surface_normals_ignores_the_outline(rng):

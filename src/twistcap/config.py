@@ -136,6 +136,7 @@ class FlowConfig:
     spacing_px: int = 3  # minimum distance between invisible markers
     max_markers: int = 300  # per region (link)
     texture_quality: float = 0.02  # keep points whose texture score reaches this fraction of the best
+    min_texture: float = 1.0  # ... and at least this much (1 = "just enough", flow.match.texture_score)
     shape_weight: float = 0.0  # weight of surface relief in the sampling score (plain sleeves: try 1.0)
     search_radius_m: float = 0.012  # candidates within this 3D distance of the predicted position
     coarse_step_px: int = 2  # grid step of the first search pass (then 1-pixel refinement)
@@ -155,6 +156,8 @@ class FlowConfig:
     coherence_neighbours: int = 8
     lk_mask: Literal["auto", "surface", "symmetric"] = "auto"  # Lucas-Kanade window: same-surface pixels, and
     #                   (symmetric) their mirror images too (flow/lk.py); auto: symmetric on RGB-D, surface on stereo
+    lk_warp: bool = True  # Lucas-Kanade windows follow the predicted motion of the surface across them
+    lk_gain: bool = True  # ... and compare contrast-normalised windows (shading changes as a limb turns)
     lk_depth_jump_m: float = 0.0  # no Lucas-Kanade where its window spans a larger depth range (0: always)
     stereo_lk_half_window_px: int = 4  # stereo: slanted-window disparity refinement at the flow ends ...
     stereo_lk_depth_tol_m: float = 0.02  # ... over window pixels within this depth of the centre's
@@ -241,6 +244,11 @@ class TwistConfig:
     keyframe_max_deg: float = 15.0  # match frame t also against a kept keyframe and fuse the two by their
     #                     variances; a new keyframe once the link has turned (about its axis or across it) more
     #                     than this since. 0: off. Without twist the fused twist then does not drift.
+    profile: Literal["linear", "rigid"] = "linear"  # twist along the link: linear (learnt over time from the
+    #                     flows; a forearm's skin turns more at the wrist than at the elbow), or rigid throughout
+    profile_memory_s: float = 20.0  # the profile's shape is a running estimate over about this long
+    profile_prior: float = 30.0  # ... that starts rigid, with the weight of this many matches of 5 deg
+    axis_memory_s: float = 0.5  # the limb's axis pools the surface normals of about this long (time constant)
     smoothing: Literal["none", "kalman"] = "none"  # kalman: see rate_change_deg (tried; not better here)
     rate_change_deg: float = 1.0  # Kalman process noise: expected change of the rate per frame (deg/frame)
     deadband_sigma: float = 0.0  # |rate| below this many standard errors reads as no twist (0: off)
@@ -260,6 +268,9 @@ class TwistConfig:
             raise InputError(f"twist.limb_radius_m: need 0 < min < max, got {list(self.limb_radius_m)}")
         if not 0 <= self.keyframe_max_deg <= 90:
             raise InputError(f"twist.keyframe_max_deg: must be 0 (off) to 90, got {self.keyframe_max_deg}")
+        for name in ("profile_memory_s", "profile_prior", "axis_memory_s"):
+            if not getattr(self, name) >= 0:
+                raise InputError(f"twist.{name}: must be zero or positive, got {getattr(self, name)!r}")
 
     def for_sensor(self, stereo: bool, refined_positions: bool = True) -> "TwistConfig":
         """The settings left to the sensor ("auto") made concrete: the joint fit on both sensors when the flows'

@@ -27,14 +27,16 @@ def score_markers(out: Path, truth) -> dict:
 
 def gain(estimated: np.ndarray, true: np.ndarray) -> float:
     """The instrument's gain: the slope, through the origin, of estimated on true rate (least squares; 1.00 is
-    right, below 1 reads the twist low). NaN when the true rate is zero throughout.
+    right, below 1 reads the twist low). NaN when the truth barely turns (rms below 0.1 per frame).
 
     >>> round(gain(np.array([0.9, -1.8, 2.7]), np.array([1.0, -2.0, 3.0])), 3)
     0.9
     """
     ok = np.isfinite(estimated) & np.isfinite(true)
     denominator = float(np.sum(true[ok] ** 2))
-    return float(np.sum(estimated[ok] * true[ok]) / denominator) if denominator > 0 else float("nan")
+    if not ok.any() or denominator < 0.1 ** 2 * ok.sum():  # the truth barely turns (rms under 0.1 deg/frame)
+        return float("nan")
+    return float(np.sum(estimated[ok] * true[ok]) / denominator)
 
 
 def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float = 1.0,

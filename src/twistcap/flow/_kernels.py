@@ -484,10 +484,28 @@ def _same_surface(points, y, x, px, py, pz, radius):
     return ex * ex + ey * ey + ez * ez <= radius * radius
 
 
+@njit(cache=True, fastmath=_FAST, inline="always")
+def _predicted_px(points, y, x, motion, k):
+    """Where the point seen at pixel (x, y) projects after the rigid ``motion`` (4x4): (u, v), NaN if unknown."""
+    px, py, pz = points[y, x, 0], points[y, x, 1], points[y, x, 2]
+    X = motion[0, 0] * px + motion[0, 1] * py + motion[0, 2] * pz + motion[0, 3]
+    Y = motion[1, 0] * px + motion[1, 1] * py + motion[1, 2] * pz + motion[1, 3]
+    Z = motion[2, 0] * px + motion[2, 1] * py + motion[2, 2] * pz + motion[2, 3]
+    if not Z > 0:
+        return np.nan, np.nan
+    return k[0] * X / Z + k[2], k[1] * Y / Z + k[3]
+
+
 @njit(cache=True, fastmath=_FAST)
 def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok,
-              symmetric):
-    """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``)."""
+              symmetric, motion, intrinsics, warp, gain):
+    """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``).
+
+    ``warp``: each window pixel is sampled where the predicted rigid ``motion`` (4x4, camera frame; its point
+    from ``points_a``, projected with ``intrinsics`` fx, fy, cx, cy) moves it relative to the centre, so that
+    the translation solved for is the centre's even where the motion varies across the window (a turning limb).
+    ``gain``: the sampled window is scaled to the template's contrast before comparing (a shading that changes
+    as the surface turns through it)."""
     H, W = T.shape[0], T.shape[1]
     n_max = (2 * half + 1) ** 2
     t = np.empty(n_max)
@@ -504,6 +522,11 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         if not (cx == cx and cy == cy):
             continue
         px0, py0, pz0 = points_a[v, u, 0], points_a[v, u, 1], points_a[v, u, 2]
+        cu = cv = 0.0
+        if warp:
+            cu, cv = _predicted_px(points_a, v, u, motion, intrinsics)
+            if not (cu == cu and cv == cv):
+                continue
         n = 0
         for dyi in range(-half, half + 1):
             y = v + dyi
@@ -517,11 +540,17 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                     continue
                 if symmetric and not _same_surface(points_a, v - dyi, u - dxi, px0, py0, pz0, radius):
                     continue  # its mirror image through the centre must be on the surface too
+                ox, oy = float(dxi), float(dyi)
+                if warp:
+                    wu, wv = _predicted_px(points_a, y, x, motion, intrinsics)
+                    if not (wu == wu and wv == wv):
+                        continue
+                    ox, oy = wu - cu, wv - cv
                 t[n] = T[y, x]
                 g0[n] = gx[y, x]
                 g1[n] = gy[y, x]
-                ddx[n] = dxi
-                ddy[n] = dyi
+                ddx[n] = ox
+                ddy[n] = oy
                 n += 1
         if n < 12:
             continue
@@ -533,7 +562,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         tm /= n
         g0m /= n
         g1m /= n
-        a00 = a01 = a11 = 0.0
+        a00 = a01 = a11 = tt = 0.0
         for k in range(n):
             t[k] -= tm
             g0[k] -= g0m
@@ -541,6 +570,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
             a00 += g0[k] * g0[k]
             a01 += g0[k] * g1[k]
             a11 += g1[k] * g1[k]
+            tt += t[k] * t[k]
         tr = (a00 + a11) / n
         det = a00 * a11 - a01 * a01
         lam_min = 0.5 * tr - math.sqrt(max(0.25 * tr * tr - det / (n * n), 0.0))
@@ -554,9 +584,15 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                 s_vals[k] = _bilinear_at(I, cx + ddx[k], cy + ddy[k])
                 sm += s_vals[k]
             sm /= n
+            scale = 1.0
+            if gain:
+                ss = 0.0
+                for k in range(n):
+                    ss += (s_vals[k] - sm) ** 2
+                scale = math.sqrt(tt / ss) if ss > 0 else 1.0
             b0 = b1 = 0.0
             for k in range(n):
-                e = s_vals[k] - sm - t[k]
+                e = scale * (s_vals[k] - sm) - t[k]
                 b0 += g0[k] * e
                 b1 += g1[k] * e
             d0 = i00 * b0 + i01 * b1

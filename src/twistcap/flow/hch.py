@@ -84,6 +84,7 @@ class FlowFrame:
     gradient_y: np.ndarray | None = None
     right_lightness: np.ndarray | None = None  # stereo: rectified right lightness (float32) ...
     stereo_q: np.ndarray | None = None  # ... and the pair's disparity-to-depth matrix
+    time_s: float = 0.0  # the frame's time (seconds since the recording's first frame)
 
 
 def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
@@ -120,7 +121,7 @@ def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
                                                 cv2.COLOR_RGB2Lab)[..., 0]
     return FlowFrame(points, planes, ray_map(camera), float(camera.fx), frame.index,
                      DescriptorCache(points.shape[:2], config), light, light_f, gx, gy, right,
-                     None if right is None else np.asarray(stereo_q, dtype=np.float64))
+                     None if right is None else np.asarray(stereo_q, dtype=np.float64), float(frame.time_s))
 
 
 def descriptor_length(config: HCHConfig) -> int:

@@ -46,13 +46,17 @@ def _with_room(cache, run, estimate: int):
 
 
 def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: CameraModel, config: FlowConfig, *,
-             predicted: np.ndarray | None = None) -> Flow3D:
+             predicted: np.ndarray | None = None, motion: np.ndarray | None = None) -> Flow3D:
     """3D flow from frame a to frame b of the invisible markers at integer ``pixels`` (M, 2) of frame a.
 
     Parameters
     ----------
     predicted : (M, 3) float, optional
-        Expected position of each marker in frame b (metres, camera frame); default: where it was.
+        Expected position of each marker in frame b (metres, camera frame); default: where it was, or where
+        ``motion`` takes it.
+    motion : (4, 4) float, optional
+        The surface's predicted rigid motion from frame a to b (camera frame). Lucas-Kanade windows follow it
+        (``flow.lk_warp``): each window pixel is compared where this motion takes it relative to the centre.
 
     Returns
     -------
@@ -71,6 +75,8 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     valid = ca.ok[slots_a].copy()
     desc_a = np.ascontiguousarray(ca.store[slots_a])
     start = plane_point(ca.planes[slots_a], ff_a.rays[pixels[:, 1], pixels[:, 0]].astype(np.float64))
+    if predicted is None and motion is not None:
+        predicted = start @ motion[:3, :3].T + motion[:3, 3]
     pred = start if predicted is None else np.asarray(predicted, dtype=np.float64)
     if pred.shape != (M, 3):
         raise ShapeError("predicted", f"({M}, 3)", pred.shape)
@@ -101,7 +107,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
         lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config,
-                                        pred_uv if predicted is not None else None)
+                                        pred_uv if predicted is not None else None, camera, motion)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -220,7 +226,8 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -228,7 +235,8 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     ``lk_max_shift_px`` from the HCH match and a backward run from where it ended returns within
     ``lk_fb_tolerance_px`` of the start; the backward run knows the predicted motion, not the start or the
     forward match (``lk_back_check``: the same masked tracker, default, or OpenCV's pyramidal one).
-    ``pred_uv``: the predicted end positions, None when the caller predicted nothing.
+    ``pred_uv``: the predicted end positions, None when the caller predicted nothing; ``motion``: the predicted
+    rigid motion (4x4) the windows follow, None for plain translating windows.
     """
     la, lb = _lightness_u8(ff_a), _lightness_u8(ff_b)
     sel = np.nonzero(valid)[0]
@@ -248,19 +256,22 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     image = _float_planes(ff_b)[0]
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
+    warp = _window_warp(camera, motion, config)
     K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
-                refined, status, _symmetric(ff_a, config))
+                refined, status, _symmetric(ff_a, config), *warp, config.lk_gain)
     p1 = np.where(status[:, None], refined, end_uv[sel])
     if config.lk_back_check == "masked" and pred_uv is not None:
         # The masked tracker started where the predicted motion puts the start: it knows neither the start
         # nor the forward match.
-        back, status_back = _masked_back(ff_a, ff_b, p1, p1 - (pred_uv[sel] - pixels[sel]), half, config)
+        back, status_back = _masked_back(ff_a, ff_b, p1, p1 - (pred_uv[sel] - pixels[sel]), half, config,
+                                         _window_warp(camera, None if motion is None else np.linalg.inv(motion),
+                                                      config))
     else:
         back, status_back = _pyramid_back(la, lb, p1)
         if config.lk_back_check == "masked":  # no prediction: refined from where the pyramidal run got to
             back, status_back = _masked_back(ff_a, ff_b, p1, np.where(status_back[:, None], back, np.nan), half,
-                                             config)
+                                             config, _window_warp(camera, None, config))
     fb = np.hypot(*(back - pixels[sel]).T)
     moved = np.hypot(*(p1 - end_uv[sel]).T)
     trust = status & status_back & (moved <= config.lk_max_shift_px) & (fb <= config.lk_fb_tolerance_px)
@@ -274,8 +285,15 @@ def _symmetric(ff: FlowFrame, config: FlowConfig) -> bool:
     return config.lk_mask_for(ff.stereo_q is not None) == "symmetric"
 
 
+def _window_warp(camera: CameraModel, motion: np.ndarray | None, config: FlowConfig) -> tuple:
+    """The (motion, intrinsics, warp) arguments of ``_kernels.masked_lk``."""
+    warp = motion is not None and config.lk_warp
+    m = np.ascontiguousarray(motion, dtype=np.float64) if warp else np.eye(4)
+    return m, np.array([camera.fx, camera.fy, camera.cx, camera.cy]), warp
+
+
 def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np.ndarray, half: int,
-                 config: FlowConfig) -> tuple[np.ndarray, np.ndarray]:
+                 config: FlowConfig, warp: tuple) -> tuple[np.ndarray, np.ndarray]:
     """Backward run with the forward run's own tracker (masked to the end's surface, zero-mean): from the
     whole pixel nearest each end back to frame a, started at ``initial``. Returns (positions in frame a of the
     ends, converged). Measured: OpenCV's unmasked pyramidal run alone drifts at a fast-turning limb's flanks
@@ -292,7 +310,8 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     back = np.empty((len(ends), 2))
     ok = np.zeros(len(ends), dtype=np.bool_)
     K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
-                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config))
+                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), *warp,
+                config.lk_gain)
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
     return back + (ends - anchor), ok & inside & known
 
@@ -354,7 +373,7 @@ def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.nd
         return np.zeros((0, 2), dtype=np.int64)
     bbox = (int(us.min()), int(us.max()) + 1, int(vs.min()), int(vs.max()) + 1)
     score = texture_score(ff, bbox, shape_weight=config.shape_weight)[vs - bbox[2], us - bbox[0]]
-    keep = score >= max(1.0, config.texture_quality * score.max())
+    keep = score >= max(config.min_texture, config.texture_quality * score.max())
     us, vs, score = us[keep], vs[keep], score[keep]
     if config.refine == "lk" and config.lk_depth_jump_m > 0 and len(us):
         # Lucas-Kanade will not be trusted across depth edges: do not spend markers there.

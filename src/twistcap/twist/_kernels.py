@@ -11,29 +11,51 @@ from numba import njit
 
 
 @njit(cache=True)
-def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, r, Jtg, gtr, gg):
-    """Fill, for every flow, r (N, 4), Jtg (N, 6), gtr (N,), gg (N,) and, if ``assemble``, H (6, 6) and rhs (6,)
+def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, r, Jtg, gtr, gg, axis, centre, xi,
+                     gamma):
+    """Fill, for every flow, r (N, 4), Jtg (N, 7), gtr (N,), gg (N,) and, if ``assemble``, H (7, 7) and rhs (7,)
     summed over the inliers.
 
-    Per flow the residuals are r = [ws (s - s_meas), B (R s d + t - end)]; the Jacobian for (rotation,
-    translation) has rows [0; B [-(R X)]x, B], the flow's own unknown s the column g = [ws; B R d], and s is
-    eliminated (Schur complement).
+    Per flow the start point X = s d is first turned about the limb's axis line (``axis`` through ``centre``) by
+    ``gamma * xi`` (the twist that varies along the limb), Y = Rot(gamma xi) (X - c) + c; the residuals are
+    r = [ws (s - s_meas), B (R Y + t - end)]; the Jacobian for (rotation, translation, gamma) has rows
+    [0; B [-(R Y)]x, B, B R (a x (Y - c)) xi], the flow's own unknown s the column g = [ws; B R Rot d], and s is
+    eliminated (Schur complement). With ``xi`` all zero the last column is zero (a rigid fit).
     """
     n = d.shape[0]
     if assemble:
         H[:] = 0.0
         rhs[:] = 0.0
-    J = np.zeros((4, 6))
+    J = np.zeros((4, 7))
     g = np.zeros(4)
+    a0, a1, a2 = axis[0], axis[1], axis[2]
     for i in range(n):
-        X0, X1, X2 = s[i] * d[i, 0], s[i] * d[i, 1], s[i] * d[i, 2]
-        P0 = R[0, 0] * X0 + R[0, 1] * X1 + R[0, 2] * X2  # R X
-        P1 = R[1, 0] * X0 + R[1, 1] * X1 + R[1, 2] * X2
-        P2 = R[2, 0] * X0 + R[2, 1] * X1 + R[2, 2] * X2
+        X0, X1, X2 = s[i] * d[i, 0] - centre[0], s[i] * d[i, 1] - centre[1], s[i] * d[i, 2] - centre[2]
+        phi = gamma * xi[i]
+        cp, sp = np.cos(phi), np.sin(phi)
+        # Rodrigues: Rot v = v cos + (a x v) sin + a (a . v)(1 - cos), for v = X - c and for the ray d
+        ad = a0 * X0 + a1 * X1 + a2 * X2
+        V0 = X0 * cp + (a1 * X2 - a2 * X1) * sp + a0 * ad * (1.0 - cp)
+        V1 = X1 * cp + (a2 * X0 - a0 * X2) * sp + a1 * ad * (1.0 - cp)
+        V2 = X2 * cp + (a0 * X1 - a1 * X0) * sp + a2 * ad * (1.0 - cp)
+        Y0, Y1, Y2 = V0 + centre[0], V1 + centre[1], V2 + centre[2]
+        dd = a0 * d[i, 0] + a1 * d[i, 1] + a2 * d[i, 2]
+        D0 = d[i, 0] * cp + (a1 * d[i, 2] - a2 * d[i, 1]) * sp + a0 * dd * (1.0 - cp)
+        D1 = d[i, 1] * cp + (a2 * d[i, 0] - a0 * d[i, 2]) * sp + a1 * dd * (1.0 - cp)
+        D2 = d[i, 2] * cp + (a0 * d[i, 1] - a1 * d[i, 0]) * sp + a2 * dd * (1.0 - cp)
+        C0 = (a1 * V2 - a2 * V1) * xi[i]  # d Y / d gamma = (a x (Y - c)) xi
+        C1 = (a2 * V0 - a0 * V2) * xi[i]
+        C2 = (a0 * V1 - a1 * V0) * xi[i]
+        P0 = R[0, 0] * Y0 + R[0, 1] * Y1 + R[0, 2] * Y2  # R Y
+        P1 = R[1, 0] * Y0 + R[1, 1] * Y1 + R[1, 2] * Y2
+        P2 = R[2, 0] * Y0 + R[2, 1] * Y1 + R[2, 2] * Y2
         e0, e1, e2 = P0 + t[0] - end[i, 0], P1 + t[1] - end[i, 1], P2 + t[2] - end[i, 2]
-        Rd0 = R[0, 0] * d[i, 0] + R[0, 1] * d[i, 1] + R[0, 2] * d[i, 2]
-        Rd1 = R[1, 0] * d[i, 0] + R[1, 1] * d[i, 1] + R[1, 2] * d[i, 2]
-        Rd2 = R[2, 0] * d[i, 0] + R[2, 1] * d[i, 1] + R[2, 2] * d[i, 2]
+        Rd0 = R[0, 0] * D0 + R[0, 1] * D1 + R[0, 2] * D2
+        Rd1 = R[1, 0] * D0 + R[1, 1] * D1 + R[1, 2] * D2
+        Rd2 = R[2, 0] * D0 + R[2, 1] * D1 + R[2, 2] * D2
+        RC0 = R[0, 0] * C0 + R[0, 1] * C1 + R[0, 2] * C2
+        RC1 = R[1, 0] * C0 + R[1, 1] * C1 + R[1, 2] * C2
+        RC2 = R[2, 0] * C0 + R[2, 1] * C1 + R[2, 2] * C2
         r[i, 0] = ws[i] * (s[i] - s_meas[i])
         g[0] = ws[i]
         for j in range(3):
@@ -45,17 +67,18 @@ def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, 
             J[j + 1, 1] = b0 * P2 - b2 * P0
             J[j + 1, 2] = -b0 * P1 + b1 * P0
             J[j + 1, 3], J[j + 1, 4], J[j + 1, 5] = b0, b1, b2
+            J[j + 1, 6] = b0 * RC0 + b1 * RC1 + b2 * RC2
         ggi = g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + g[3] * g[3]
         gri = g[0] * r[i, 0] + g[1] * r[i, 1] + g[2] * r[i, 2] + g[3] * r[i, 3]
         gg[i], gtr[i] = ggi, gri
-        for k in range(6):
+        for k in range(7):
             Jtg[i, k] = J[1, k] * g[1] + J[2, k] * g[2] + J[3, k] * g[3]
         if not (assemble and inliers[i]):
             continue
-        for k in range(6):
+        for k in range(7):
             jr = J[1, k] * r[i, 1] + J[2, k] * r[i, 2] + J[3, k] * r[i, 3]
             rhs[k] += jr - Jtg[i, k] * gri / ggi
-            for m in range(6):
+            for m in range(7):
                 H[k, m] += J[1, k] * J[1, m] + J[2, k] * J[2, m] + J[3, k] * J[3, m] - Jtg[i, k] * Jtg[i, m] / ggi
 
 

@@ -26,12 +26,20 @@ from ._kernels import normal_equations as normal_equations_kernel
 
 @dataclass(frozen=True)
 class TwistFit:
+    """A fit of the flows' motion. ``rate_rad`` is the twist increment at the inliers' mean position along the
+    link (``mean_fraction``; the whole limb's when it turns rigidly); with a profile fit ``slope_rad`` is how
+    much more the limb turned per unit of the link's length fraction (0 at the ``from`` marker, 1 at ``to``)."""
+
     rate_rad: float  # twist increment, radians (NaN when not estimated)
     stderr_rad: float
     n_flows: int  # inliers used
     inlier_fraction: float
     rotation: np.ndarray  # (3, 3) fitted rigid rotation
     translation: np.ndarray  # (3,)
+    slope_rad: float = float("nan")  # d(twist increment) / d(fraction along the link); NaN: not fitted
+    slope_stderr_rad: float = float("nan")
+    mean_fraction: float = float("nan")
+    inliers: np.ndarray | None = None  # (N,) bool over the flows given
 
 
 _NO_FIT = TwistFit(float("nan"), float("nan"), 0, 0.0, np.eye(3), np.zeros(3))
@@ -78,7 +86,8 @@ def ransac_inliers(start: np.ndarray, end: np.ndarray, threshold: float, iterati
 
 
 def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None, *,
-              start_sigma: np.ndarray | None = None, end_sigma: np.ndarray | None = None) -> TwistFit:
+              start_sigma: np.ndarray | None = None, end_sigma: np.ndarray | None = None,
+              profile: tuple[np.ndarray, np.ndarray] | None = None) -> TwistFit:
     """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
 
     RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
@@ -86,6 +95,8 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     "joint" the result is refined once more by :func:`refine_joint` (``TwistConfig.for_sensor`` resolves
     "auto"; here anything but "joint" is the 3D fit). ``start_sigma`` / ``end_sigma`` (N,), the depth
     standard deviations the flow stage measured (stereo; NaN where unknown), weight the joint fit's depths.
+    ``profile`` = (a point on the limb's axis (3,), each start's fraction along the link (N,)): the joint fit then
+    also lets the twist vary linearly along the axis (``slope_rad``).
     """
     n = len(start)
     if n < config.min_flows:
@@ -105,13 +116,17 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
             break
         inliers = new
     R, t = kabsch(start[inliers], end[inliers])
+    slope = slope_err = mean_fraction = float("nan")
     if config.fit_space == "joint":
-        R, t, inliers, stderr = refine_joint(start, end, R, t, inliers, axis, config, start_sigma=start_sigma,
-                                             end_sigma=end_sigma)
+        R, t, inliers, stderr, slope, slope_err, mean_fraction = refine_joint(
+            start, end, R, t, inliers, axis, config, start_sigma=start_sigma, end_sigma=end_sigma, profile=profile)
     else:
         stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
+        if profile is not None:
+            mean_fraction = float(np.mean(profile[1][inliers]))
     rate = swing_twist_angle(R, axis)
-    return TwistFit(rate, stderr, int(inliers.sum()), float(inliers.mean()), R, t)
+    return TwistFit(rate, stderr, int(inliers.sum()), float(inliers.mean()), R, t, slope, slope_err, mean_fraction,
+                    inliers)
 
 
 def _across_basis(ray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,7 +163,7 @@ def _relative_precision(sigma: np.ndarray | None, n: int) -> np.ndarray:
 
 def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray,
                  axis: np.ndarray, config, iterations: int = 5, *, start_sigma: np.ndarray | None = None,
-                 end_sigma: np.ndarray | None = None):
+                 end_sigma: np.ndarray | None = None, profile: tuple[np.ndarray, np.ndarray] | None = None):
     """Maximum-likelihood rigid motion with each flow's start depth as an unknown (two-view bundle adjustment).
 
     The start pixel's viewing ray is exact (it is where the invisible marker was sampled); its depth and the
@@ -159,8 +174,13 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     one (3D Kabsch) nor biases the rate low through the lever arms (a PnP step). The per-flow unknowns are
     eliminated in closed form (Schur complement). Where the flow stage measured each depth's standard deviation
     (``start_sigma``, ``end_sigma``), a depth's weight is w times median(sigma) / sigma: w keeps the scale the
-    residuals show, the ratio says which depths are better than others. Returns (R, t, inliers, twist standard
-    error).
+    residuals show, the ratio says which depths are better than others.
+
+    With ``profile`` = (a point c on the limb's axis, each start's fraction f_i along the link), each start is
+    first turned about the axis line by gamma (f_i - mean f) before the rigid motion: a twist that grows along
+    the limb, as a forearm's skin does, with gamma (the slope) a seventh unknown.
+
+    Returns (R, t, inliers, twist standard error, slope, slope standard error, mean fraction of the inliers).
     """
     d = start / np.linalg.norm(start, axis=1, keepdims=True)  # start rays
     s = np.linalg.norm(start, axis=1)  # distances along them: the per-flow unknowns
@@ -175,15 +195,29 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     we = w * _relative_precision(end_sigma, n)
     B = np.ascontiguousarray(np.stack([a, b, we[:, None] * ray], axis=1))  # (N, 3, 3) residual directions, end
     end = np.ascontiguousarray(end, dtype=np.float64)
-    H, rhs = np.zeros((6, 6)), np.zeros(6)
-    r, Jtg, gtr, gg = np.zeros((n, 4)), np.zeros((n, 6)), np.zeros(n), np.zeros(n)
+    axis = np.ascontiguousarray(axis, dtype=np.float64)
+    if profile is not None:
+        centre = np.ascontiguousarray(profile[0], dtype=np.float64)
+        mean_fraction = float(np.mean(profile[1][inliers]))
+        xi = np.ascontiguousarray(profile[1] - mean_fraction, dtype=np.float64)
+    else:
+        centre, xi, mean_fraction = np.zeros(3), np.zeros(n), float("nan")
+    k = 7 if profile is not None else 6  # unknowns: rotation, translation (and the slope)
+    gamma = 0.0
+    H, rhs = np.zeros((7, 7)), np.zeros(7)
+    r, Jtg, gtr, gg = np.zeros((n, 4)), np.zeros((n, 7)), np.zeros(n), np.zeros(n)
+
+    def step(assemble: bool) -> None:
+        normal_equations_kernel(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, r, Jtg, gtr, gg, axis,
+                                centre, xi, gamma)
+
     solved = False
     for it in range(iterations + 1):
         # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted);
-        # the normal equations for (rotation, translation) with each flow's own s_i eliminated (Schur). The last
-        # pass only re-selects the inliers: H stays the one of the last step taken (for the standard error).
+        # the normal equations for (rotation, translation[, slope]) with each flow's own s_i eliminated (Schur).
+        # The last pass only re-selects the inliers: H stays the one of the last step taken (standard errors).
         last = it == iterations
-        normal_equations_kernel(d, s, s_meas, R, t, end, B, ws, inliers, not last, H, rhs, r, Jtg, gtr, gg)
+        step(not last)
         if it > 0:
             resid = np.linalg.norm(r, axis=1)
             scale = 1.4826 * float(np.median(resid[inliers]))
@@ -191,44 +225,55 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
             if new.sum() >= config.min_flows and not np.array_equal(new, inliers):
                 inliers = new
                 if not last:
-                    normal_equations_kernel(d, s, s_meas, R, t, end, B, ws, inliers, True, H, rhs, r, Jtg, gtr, gg)
+                    step(True)
         if last:
             break
         solved = True
         try:
-            delta = -np.linalg.solve(H, rhs)
+            delta = -np.linalg.solve(H[:k, :k], rhs[:k])
         except np.linalg.LinAlgError:
             break
-        s = s - (gtr + Jtg @ delta) / gg
+        s = s - (gtr + Jtg[:, :k] @ delta) / gg
         angle = float(np.linalg.norm(delta[:3]))
         if angle > 0:
             R = axis_angle_matrix(delta[:3] / angle, angle) @ R
-        t = t + delta[3:]
-    stderr = float("nan")
+        t = t + delta[3:6]
+        if k == 7:
+            gamma += float(delta[6])
+    stderr = slope_err = float("nan")
     if solved:
-        sigma2 = float(np.sum(r[inliers] ** 2)) / max(3 * int(inliers.sum()) - 6, 1)
+        sigma2 = float(np.sum(r[inliers] ** 2)) / max(3 * int(inliers.sum()) - k, 1)
         try:
-            cov = np.linalg.inv(H) * sigma2
+            cov = np.linalg.inv(H[:k, :k]) * sigma2
             stderr = float(np.sqrt(max(axis @ cov[:3, :3] @ axis, 0.0)))
+            if k == 7:
+                slope_err = float(np.sqrt(max(cov[6, 6], 0.0)))
         except np.linalg.LinAlgError:
             pass
-    return R, t, inliers, stderr
+    return R, t, inliers, stderr, (gamma if k == 7 else float("nan")), slope_err, mean_fraction
 
 
-def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers):
+def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, axis=None, centre=None, xi=None, gamma=0.0):
     """NumPy reference of the joint fit's Gauss-Newton step (``_kernels.normal_equations`` is its numba twin):
-    residuals r (N, 4) and, with each flow's own unknown s_i eliminated, H (6, 6) and rhs (6,) over the inliers,
-    plus the per-flow Jtg (N, 6), gtr (N,), gg (N,) that update the s_i. Returns (H, rhs, r, Jtg, gtr, gg)."""
-    X = s[:, None] * d
-    RX = X @ R.T
-    r = np.concatenate([(ws * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RX + t - end)], axis=1)
+    residuals r (N, 4) and, with each flow's own unknown s_i eliminated, H (7, 7) and rhs (7,) over the inliers,
+    plus the per-flow Jtg (N, 7), gtr (N,), gg (N,) that update the s_i. Returns (H, rhs, r, Jtg, gtr, gg)."""
     n = len(d)
-    Jg = np.zeros((n, 4, 6))  # for (rotation, translation)
-    Jg[:, 1:, :3] = B @ _skew_minus(RX)
-    Jg[:, 1:, 3:] = B
+    axis = np.array([1.0, 0.0, 0.0]) if axis is None else axis
+    centre = np.zeros(3) if centre is None else centre
+    xi = np.zeros(n) if xi is None else xi
+    turn = axis_angle_matrix(np.broadcast_to(axis, (n, 3)), gamma * xi)  # (N, 3, 3)
+    X = s[:, None] * d
+    V = np.einsum("nij,nj->ni", turn, X - centre)
+    Y = V + centre
+    RY = Y @ R.T
+    r = np.concatenate([(ws * (s - s_meas))[:, None], np.einsum("nij,nj->ni", B, RY + t - end)], axis=1)
+    Jg = np.zeros((n, 4, 7))  # for (rotation, translation, slope)
+    Jg[:, 1:, :3] = B @ _skew_minus(RY)
+    Jg[:, 1:, 3:6] = B
+    Jg[:, 1:, 6] = np.einsum("nij,nj->ni", B, (np.cross(axis, V) * xi[:, None]) @ R.T)
     g = np.zeros((n, 4))  # for the flow's own s_i
     g[:, 0] = ws
-    g[:, 1:] = np.einsum("nij,nj->ni", B, d @ R.T)
+    g[:, 1:] = np.einsum("nij,nj->ni", B, np.einsum("nij,nj->ni", turn, d) @ R.T)
     m = inliers
     gg = np.sum(g * g, axis=1)
     Jtg = np.einsum("nki,nk->ni", Jg, g)

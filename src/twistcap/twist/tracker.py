@@ -1,19 +1,22 @@
-"""Twist of one link through a recording: the stateful part (last rate, cumulative twist, palm frame).
+"""Twist of one link through a recording: the stateful part of the twist stage.
 
 Per frame: select the link's surface points in the previous frame, predict where each will be (the link's
-rigid motion from its markers, turned by the last measured rate about the estimated limb axis), match them
-by HCH, and estimate the twist increment (robust rigid fit, or the paper's vote). The cumulative twist is
-also measured against a keyframe, kept while the link turns less than ``keyframe_max_deg`` from it, and the
-two are fused by their variances: frame-to-frame errors add up as a random walk, errors against one keyframe
-do not. (Alternatives kept as options: with ``frame_gap`` k > 1, matching frame t-k instead and averaging;
-a scalar Kalman filter on the rate.)
+rigid motion from its markers, turned by the last measured rate about the limb's axis), match them by HCH,
+and fit the twist increment (robust rigid fit, or the paper's vote). The cumulative twist is also measured
+against a keyframe, kept while the link turns less than ``keyframe_max_deg`` from it, and the two are fused by
+their variances: frame-to-frame errors add up as a random walk, errors against one keyframe do not.
+
+What the surface shows over time is pooled in :class:`LimbModel`: the limb's axis (the direction along which
+the surface normals do not vary) and a point on it, each in a frame carried along the marker line, where they
+stay put; and the twist's profile along the link (a forearm's skin turns little near the elbow and most near
+the wrist), learnt from the fits' slopes. Reported twist is the twist at the link's ``to`` end.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,11 +25,12 @@ from ..flow import hch_flow, sample_markers, surface_normals
 from ..flow.hch import FlowFrame
 from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..types import CameraModel, Flow3D, MarkerObservation
-from .estimate import fit_twist, vote
+from .estimate import TwistFit, fit_twist, vote
 from .link import link_frame, link_motion
 from .select import limb_surface, link_region
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
+PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +50,158 @@ class TwistEstimate:
     flow: Flow3D | None = None  # the link's flows from the previous frame (None when not estimated)
     kept: np.ndarray | None = None  # (M,) bool over ``flow``: the flows the fit used
     proximal_twist_deg: float = float("nan")  # cumulative twist at the ``from`` end (docs/conventions.md)
+    profile_beta: float = 0.0  # the profile's shape: twist(f) = twist_deg (1 - beta (1 - f)), f along the link
+    link_length_m: float = float("nan")
+    axis: np.ndarray | None = None  # (3,) the limb's axis in the previous frame (camera frame)
+
+
+@dataclass
+class _Seen:
+    """A frame in which the link was tracked (or not: ``ends`` None)."""
+
+    ff: FlowFrame
+    ends: tuple[np.ndarray, np.ndarray] | None
+    twist: float  # cumulative twist at the ``to`` end, radians
+    others: list
+
+
+@dataclass
+class _Keyframe(_Seen):
+    variance: float = 0.0  # of ``twist``, radians^2
+
+
+@dataclass
+class _Sample:
+    """A frame's invisible markers for this link, and the limb's axis line there."""
+
+    pixels: np.ndarray  # (M, 2) int
+    axis: np.ndarray  # (3,) unit
+    centre: np.ndarray  # (3,) a point on the axis (NaN if unknown)
+
+
+class LimbModel:
+    """The limb as its surface shows it over time, in a frame F carried along the marker line by minimal
+    rotations (the markers sit on the untwisted limb, so the axis and its offset from the markers stay put in F
+    while the arm swings).
+
+    Axis: the smallest eigenvector of the surface normals' scatter (each frame centred on its own mean), pooled
+    with a time constant ``axis_memory_s``. One frame's normals under a window-matching sensor's correlated depth
+    noise put the axis several degrees off (4.8 deg median on the synthetic forearms at 1.2 m, 0.2-0.8 deg with
+    noise-free depth), and a twist measured about a tilted axis picks up the arm's swing; pooled, the noise
+    averages out.
+
+    Profile: the twist varies along the link as twist(f) = distal (1 - beta (1 - f)) for the fraction f from the
+    ``from`` (0) to the ``to`` (1) marker: beta 0 is a rigid limb, 1 a skin whose twist grows from none at the
+    elbow. Each profile fit gives the twist at its flows' mean position and a slope; their ratio, pooled over
+    ``profile_memory_s`` and weighted by the slopes' precision, gives beta (starting from rigid with the weight of
+    ``profile_prior`` good matches): one frame's slope is too noisy to report, the shape of the limb is not."""
+
+    def __init__(self, config) -> None:
+        self.config = config
+        self.sxx = self.sxy = 0.0  # profile regression of slope on twist, weighted
+        self._profile_time: float | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the axis (the frame F cannot be carried across frames where the link was lost); the profile,
+        a property of the limb, is kept."""
+        self.frame: np.ndarray | None = None  # F (3, 3), columns in the camera frame
+        self.line: np.ndarray | None = None
+        self.time: float | None = None
+        self.scatter = np.zeros((3, 3))
+        self.noise_shape = np.zeros((3, 3))  # sum of (I - n n^T): where noise spreads the normals (in F)
+        self.offset_sum, self.offset_weight = np.zeros(3), 0.0  # the axis point from the `from` marker, in F
+
+    def _decay(self, time_s: float, memory_s: float) -> float:
+        if self.time is None or memory_s <= 0:
+            return 0.0
+        return math.exp(-max(time_s - self.time, 0.0) / memory_s)
+
+    def add(self, ends, time_s: float, normals: np.ndarray, centre: np.ndarray | None) -> None:
+        """Carry F to this frame's marker line and pool the frame's surface normals (N, 3) and axis point."""
+        line = normalize(ends[1] - ends[0])
+        if self.frame is None:
+            self.frame = link_frame(*ends)
+        else:
+            self.frame = minimal_rotation(self.line, line) @ self.frame
+        self.line = line
+        n = normals[np.isfinite(normals).all(axis=1)]
+        decay = self._decay(time_s, self.config.axis_memory_s)
+        self.scatter *= decay
+        self.noise_shape *= decay
+        self.offset_sum *= decay
+        self.offset_weight *= decay
+        if len(n) >= 3:
+            d = (n - n.mean(axis=0)) @ self.frame
+            self.scatter += d.T @ d
+            nf = n @ self.frame
+            self.noise_shape += len(nf) * np.eye(3) - nf.T @ nf
+        if centre is not None and np.isfinite(centre).all():
+            self.offset_sum += (centre - ends[0]) @ self.frame
+            self.offset_weight += 1.0
+        self.time = time_s
+
+    def axis(self, marker_axis: np.ndarray, min_normals: float = 30.0) -> np.ndarray:
+        """The pooled axis (camera frame), with the sign of the marker line; the marker line while too few
+        normals were seen or when the normals do not describe a limb along the link."""
+        if self.frame is None or np.trace(self.scatter) <= 0:
+            return marker_axis
+        # Noise tilts a unit normal within its tangent plane, adding about sigma^2 (I - n n^T) to the scatter; the
+        # visible half of a limb has normals that vary little towards the camera, so a plain eigenvector leans
+        # there (3 deg median at 1.2 m with correlated noise). The smallest generalised eigenvector of (scatter,
+        # noise shape) does not: for the true axis both grow alike.
+        from scipy.linalg import eigh
+
+        try:
+            values, vectors = eigh(self.scatter, self.noise_shape)
+        except np.linalg.LinAlgError:
+            return marker_axis
+        if np.linalg.eigvalsh(self.scatter)[1] < 0.02 * min_normals:  # normals spread one way only: no axis
+            return marker_axis
+        axis = normalize(self.frame @ vectors[:, 0])
+        if abs(axis @ marker_axis) < math.cos(math.radians(20.0)):
+            return marker_axis
+        return axis * np.sign(axis @ marker_axis)
+
+    def centre(self, from_pt: np.ndarray) -> np.ndarray:
+        """A point on the axis (camera frame), NaN while none was found."""
+        if self.frame is None or self.offset_weight <= 0:
+            return np.full(3, np.nan)
+        return from_pt + self.frame @ (self.offset_sum / self.offset_weight)
+
+    # --- profile ---------------------------------------------------------------------------------------
+    def add_profile(self, fit: TwistFit, time_s: float) -> None:
+        """Pool one fit's (twist at its mean position, slope) pair."""
+        if not (np.isfinite(fit.slope_rad) and np.isfinite(fit.rate_rad)):
+            return
+        last = self._profile_time
+        decay = 1.0 if last is None or self.config.profile_memory_s <= 0 else \
+            math.exp(-max(time_s - last, 0.0) / self.config.profile_memory_s)
+        self._profile_time = time_s
+        # Unweighted: under correlated depth noise the fits' own standard errors are optimistic, and the matches
+        # that turned most (the keyframe's) weigh most anyway.
+        self.sxx = decay * self.sxx + fit.rate_rad ** 2
+        self.sxy = decay * self.sxy + fit.rate_rad * fit.slope_rad
+
+    def beta(self, mean_fraction: float) -> float:
+        """The profile's shape (0 rigid, 1 none at the ``from`` end), seen from a fit whose flows lie at
+        ``mean_fraction`` on average."""
+        if self.config.profile != "linear" or not np.isfinite(mean_fraction):
+            return 0.0
+        # Prior: rigid, with the weight of `profile_prior` matches that turned by 5 deg.
+        prior = self.config.profile_prior * math.radians(5.0) ** 2
+        rho = self.sxy / (self.sxx + prior)  # slope per unit of twist at the mean position
+        beta = float(np.clip(rho / (1.0 + rho * (1.0 - mean_fraction)), -0.5, 1.2))
+        # A small beta is not told apart from a rigid limb: depth noise that varies along the limb reads a few
+        # hundredths on rigid synthetic forearms (0.02-0.04 with correlated noise). Up to DEAD_ZONE[0] it reads
+        # as rigid, fully from DEAD_ZONE[1] on, smoothly in between.
+        lo, hi = PROFILE_DEAD_ZONE
+        return beta * float(np.clip((abs(beta) - lo) / (hi - lo), 0.0, 1.0))
+
+    def distal(self, fit_rate: float, mean_fraction: float) -> float:
+        """The twist at the ``to`` end for a fit's twist at ``mean_fraction``."""
+        beta = self.beta(mean_fraction)
+        return fit_rate / (1.0 - beta * (1.0 - mean_fraction)) if np.isfinite(mean_fraction) else fit_rate
 
 
 def _depth_sigmas(flow: Flow3D) -> dict:
@@ -55,6 +211,17 @@ def _depth_sigmas(flow: Flow3D) -> dict:
     return {"start_sigma": flow.start_sigma_m[flow.valid], "end_sigma": flow.end_sigma_m[flow.valid]}
 
 
+@dataclass
+class _Match:
+    """One match of the link's invisible markers from frame a to b, and its fit."""
+
+    flow: Flow3D
+    fit: TwistFit
+    distal_rad: float  # the fit's twist carried to the ``to`` end by the profile
+    motion: np.ndarray  # (4, 4) the link's motion from its markers
+    axis: np.ndarray
+
+
 class LinkTwist:
     def __init__(self, link: LinkSpec, session: SessionConfig, camera: CameraModel, *, stereo: bool = False) -> None:
         self.link = link
@@ -62,15 +229,16 @@ class LinkTwist:
         self.config = session.twist.for_sensor(stereo, refined_positions=session.flow.refine == "lk")
         self.flow_config = session.flow
         self.camera = camera
-        self.rate = 0.0  # radians per frame, filtered
+        self.rate = 0.0  # radians per frame at the ``to`` end, filtered
         self.rate_var = (math.radians(10.0)) ** 2  # unknown at first
         self.have_rate = False
-        self.twist = 0.0  # radians, cumulative
-        self.palm: np.ndarray | None = None
-        self.history: deque = deque(maxlen=self.config.frame_gap + 1)  # (ff, ends, twist, others) per frame
-        self._samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame -> (invisible markers, limb axis)
+        self.twist = 0.0  # radians, cumulative, at the ``to`` end
         self.twist_var = 0.0  # variance of the cumulative twist (keyframe fusion), radians^2
-        self.keyframe: tuple | None = None  # (ff, ends, twist, variance, others)
+        self.palm: np.ndarray | None = None
+        self.history: deque[_Seen] = deque(maxlen=self.config.frame_gap + 1)
+        self.keyframe: _Keyframe | None = None
+        self.limb = LimbModel(self.config)
+        self._samples: dict[int, _Sample] = {}  # frame number -> the link's invisible markers there
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
@@ -78,45 +246,56 @@ class LinkTwist:
             return None
         return np.asarray(a.position, float), np.asarray(b.position, float)
 
-    def _sampled(self, ff: FlowFrame, ends, others) -> tuple[np.ndarray, np.ndarray]:
-        """The link's invisible markers in ``ff`` and its limb axis there (memoised: a frame is the start of
-        two matches, from the previous frame and from the keyframe). Keyed by frame number: an ``id()`` can be
-        reused once a frame is freed."""
+    def _sampled(self, ff: FlowFrame, ends, others) -> _Sample:
+        """The link's invisible markers in ``ff`` and the limb's axis line there (memoised: a frame is the start
+        of two matches, from the previous frame and from the keyframe). Keyed by frame number: an ``id()`` can be
+        reused once a frame is freed. The first time a frame is sampled its normals go into the limb model."""
         key = ff.index
         if key not in self._samples:
             mask = link_region(ff.points, ends[0], ends[1], self.camera, self.config, others)
             markers = sample_markers(ff, mask, self.flow_config)
             normals = surface_normals(ff, markers)
             marker_axis = normalize(ends[1] - ends[0])
-            axis = surface_axis(normals, marker_axis)
-            if self.config.limb_filter == "on" and len(markers):
-                # Keep the limb's own surface, then take its axis again without the torso's normals.
+            axis = self.limb.axis(marker_axis)
+            centre = None
+            if len(markers):
                 points = ff.points[markers[:, 1], markers[:, 0]]
-                on_limb, _ = limb_surface(points, normals, axis, self.config.limb_tolerance_m,
-                                          self.config.limb_radius_m)
-                markers, normals = markers[on_limb], normals[on_limb]
-                axis = surface_axis(normals, marker_axis)
-            self._samples[key] = (markers, axis)
-            keep = self.keyframe[0].index if self.keyframe is not None else None
+                on_limb, centre = limb_surface(points, normals, axis, self.config.limb_tolerance_m,
+                                               self.config.limb_radius_m)
+                if self.config.limb_filter == "on":  # keep the limb's own surface (drops the torso's normals)
+                    markers, normals = markers[on_limb], normals[on_limb]
+            self.limb.add(ends, ff.time_s, normals, centre)
+            self._samples[key] = _Sample(markers, self.limb.axis(marker_axis), self.limb.centre(ends[0]))
+            keep = self.keyframe.ff.index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
                 self._samples.pop(next(k for k in self._samples if k != keep))
         return self._samples[key]
 
-    def _flow(self, ff_a: FlowFrame, ff_b: FlowFrame, ends_a, ends_b, turn_rad: float, others_a, stride: int = 1
-              ) -> tuple[Flow3D, np.ndarray, np.ndarray]:
-        """Flows of the link's invisible markers from frame a to b, the link's rigid motion T (4x4) and the
-        limb axis in frame a."""
-        A0, B0 = ends_a
-        A1, B1 = ends_b
-        pixels, axis = self._sampled(ff_a, ends_a, others_a)
-        pixels = pixels[::stride]
+    def _match(self, a: _Seen, ff_b: FlowFrame, ends_b, turn_rad: float, stride: int = 1) -> _Match:
+        """Flows of the link's invisible markers from frame a to b (the surface predicted to turn by
+        ``turn_rad`` at the ``to`` end), and their fit."""
+        (A0, B0), (A1, B1) = a.ends, ends_b
+        sample = self._sampled(a.ff, a.ends, a.others)
+        pixels = sample.pixels[::stride]
         T = link_motion(A0, B0, A1, B1)
-        raw = ff_a.points[pixels[:, 1], pixels[:, 0]].astype(np.float64)
-        pred = raw
+        raw = a.ff.points[pixels[:, 1], pixels[:, 0]].astype(np.float64)
+        motion = T
+        centre = sample.centre if np.isfinite(sample.centre).all() else _axis_point_guess(raw, A0, B0)
         if self.config.predict_twist and turn_rad and len(raw):
-            pred = rotate_about_limb(raw, A0, B0, turn_rad)
-        pred = pred @ T[:3, :3].T + T[:3, 3]
-        return hch_flow(ff_a, ff_b, pixels, self.camera, self.flow_config, predicted=pred), T, axis
+            # The mean turn of the selected surface: the profile's twist at its points' mean position.
+            f = _fractions(raw, A0, B0, sample.axis)
+            mean_f = float(np.mean(f)) if len(f) else 1.0
+            mean_turn = turn_rad * (1.0 - self.limb.beta(mean_f) * (1.0 - mean_f))
+            motion = T @ _rotation_about(sample.axis, centre, mean_turn)
+        pred = raw @ motion[:3, :3].T + motion[:3, 3]
+        flow = hch_flow(a.ff, ff_b, pixels, self.camera, self.flow_config, predicted=pred, motion=motion)
+        v = flow.valid
+        profile = None
+        if self.config.profile == "linear" and v.any():
+            profile = (centre, _fractions(flow.start[v], A0, B0, sample.axis))
+        fit = fit_twist(flow.start[v], flow.end[v], sample.axis, self.config, **_depth_sigmas(flow), profile=profile)
+        distal = self.limb.distal(fit.rate_rad, fit.mean_fraction)
+        return _Match(flow, fit, distal, T, sample.axis)
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
         """Estimate the twist increment from the previous frame given to :meth:`update` to this one."""
@@ -126,55 +305,67 @@ class LinkTwist:
                   for a, b in self.others if a in observations and b in observations
                   and observations[a].tracked and observations[b].tracked]
         prev = self.history[-1] if self.history else None
-        self.history.append((ff, ends, self.twist, others))
+        current = _Seen(ff, ends, self.twist, others)
+        self.history.append(current)
         nan3 = np.full((3, 3), np.nan)
-        if ends is None or prev is None or prev[1] is None:
-            # No increment: keep the cumulative twist, let the rate's uncertainty grow; a keyframe lives only
-            # through continuous tracking.
+        if ends is None or prev is None or prev.ends is None:
+            # No increment: keep the cumulative twist, let the rate's uncertainty grow; a keyframe and the limb
+            # model live only through continuous tracking.
             self.rate_var += math.radians(c.rate_change_deg) ** 2
             self.keyframe = None
-            self.history[-1] = (ff, ends, self.twist, others)
+            if ends is None:
+                self.limb.reset()
             origin = ends[1] if ends is not None else np.full(3, np.nan)
             if ends is not None and self.palm is None:
                 self.palm = link_frame(*ends)
             return TwistEstimate(self.link.name, 0, float("nan"), math.degrees(self.twist), 0, 0.0, float("nan"),
-                                 float("nan"), self.palm if self.palm is not None else nan3, origin)
-        ff_prev, ends_prev, _, others_prev = prev
+                                 float("nan"), self.palm if self.palm is not None else nan3, origin,
+                                 proximal_twist_deg=self._proximal_deg(), profile_beta=self.limb.beta(0.5),
+                                 link_length_m=_length(ends))
         if self.palm is None:
-            self.palm = link_frame(*ends_prev)
-        x0 = normalize(ends_prev[1] - ends_prev[0])
-        flow, T, axis = self._flow(ff_prev, ff, ends_prev, ends, self.rate if self.have_rate else 0.0, others_prev)
+            self.palm = link_frame(*prev.ends)
+        x0 = normalize(prev.ends[1] - prev.ends[0])
+        match = self._match(prev, ff, ends, self.rate if self.have_rate else 0.0)
         key_matched = True
-        v = flow.valid
         if c.method == "vote":
-            rate, stderr, n_used, conf = self._vote(flow, T, ends_prev)
+            rate, stderr, n_used, conf = self._vote(match.flow, match.motion, prev.ends)
             measured = rate
         else:
-            fit = fit_twist(flow.start[v], flow.end[v], axis, c, **_depth_sigmas(flow))
-            measured, stderr, n_used = fit.rate_rad, fit.stderr_rad * STDERR_INFLATION, fit.n_flows
+            fit = match.fit
+            self.limb.add_profile(fit, ff.time_s)
+            measured, stderr, n_used = match.distal_rad, fit.stderr_rad * STDERR_INFLATION, fit.n_flows
             rate = self._smooth(measured, stderr)
             if c.frame_gap > 1 and np.isfinite(rate):
                 rate = self._fuse_gap(ff, ends, rate)
             elif c.keyframe_max_deg > 0 and np.isfinite(rate):
-                rate, self.twist_var, key_matched = self._fuse_keyframe(ff, ends, rate, stderr, ff_prev.index)
+                rate, self.twist_var, key_matched = self._fuse_keyframe(ff, ends, rate, stderr, prev.ff.index)
             if np.isfinite(rate) and c.deadband_sigma > 0 and abs(rate) < c.deadband_sigma * stderr:
                 rate = 0.0
             conf = 0.0 if not np.isfinite(rate) else fit.inlier_fraction * min(1.0, n_used / 100.0) / (
                 1.0 + (math.degrees(stderr) / 0.5) ** 2)
         if np.isfinite(rate):
             self.twist += rate
-        self.history[-1] = (ff, ends, self.twist, others)
+        current.twist = self.twist
         if c.keyframe_max_deg > 0 and c.frame_gap <= 1 and c.method == "fit":
-            self._renew_keyframe(ff, ends, others, key_matched)
+            self._renew_keyframe(current, key_matched)
         x1 = normalize(ends[1] - ends[0])
         turn = rate if np.isfinite(rate) else 0.0
         self.palm = axis_angle_matrix(x1, turn) @ minimal_rotation(x0, x1) @ self.palm
         rate_deg = math.degrees(rate) if np.isfinite(rate) else float("nan")
         direction = 0 if not np.isfinite(rate) or abs(rate_deg) < 0.1 else int(np.sign(rate_deg))
+        kept = np.zeros(len(match.flow), dtype=bool)
+        if match.fit.inliers is not None:
+            kept[np.nonzero(match.flow.valid)[0][match.fit.inliers]] = True
         return TwistEstimate(self.link.name, direction, rate_deg, math.degrees(self.twist), int(n_used), float(conf),
                              math.degrees(measured) if np.isfinite(measured) else float("nan"),
                              math.degrees(stderr) if np.isfinite(stderr) else float("nan"), self.palm.copy(), ends[1],
-                             flow)
+                             match.flow, kept, self._proximal_deg(), self.limb.beta(match.fit.mean_fraction),
+                             _length(ends), match.axis)
+
+    def _proximal_deg(self) -> float:
+        """The cumulative twist at the ``from`` end under the profile learnt so far."""
+        return math.degrees(self.twist) * (1.0 - self.limb.beta(0.5)) if self.config.profile == "linear" else \
+            math.degrees(self.twist)
 
     def _smooth(self, measured: float, stderr: float) -> float:
         """Scalar Kalman filter on the rate (constant-rate model); measurements that disagree with the
@@ -203,15 +394,14 @@ class LinkTwist:
         k = self.config.frame_gap
         if len(self.history) <= k:
             return rate
-        ff_k, ends_k, twist_k, others_k = self.history[0]
-        if ends_k is None:
+        old = self.history[0]
+        if old.ends is None:
             return rate
         # Every other marker is enough here: the k-frame motion is k times larger than the noise it fights.
-        flow, _, axis = self._flow(ff_k, ff, ends_k, ends, rate * k, others_k, stride=2)
-        fit = fit_twist(flow.start[flow.valid], flow.end[flow.valid], axis, self.config, **_depth_sigmas(flow))
-        if not np.isfinite(fit.rate_rad):
+        match = self._match(old, ff, ends, rate * k, stride=2)
+        if not np.isfinite(match.distal_rad):
             return rate
-        via_gap = twist_k + fit.rate_rad
+        via_gap = old.twist + match.distal_rad
         via_prev = self.twist + rate
         return 0.5 * (via_gap + via_prev) - self.twist
 
@@ -223,26 +413,26 @@ class LinkTwist:
         a link matched against one frame does not drift."""
         var_prev = self.twist_var + stderr ** 2
         kf = self.keyframe
-        if kf is None or kf[0].index == prev_index:
+        if kf is None or kf.ff.index == prev_index:
             return rate, var_prev, True
-        ff_k, ends_k, twist_k, var_k, others_k = kf
-        flow, _, axis = self._flow(ff_k, ff, ends_k, ends, self.twist + rate - twist_k, others_k)
-        v = flow.valid
-        fit = fit_twist(flow.start[v], flow.end[v], axis, self.config, **_depth_sigmas(flow))
-        if not (np.isfinite(fit.rate_rad) and np.isfinite(fit.stderr_rad)):
+        match = self._match(kf, ff, ends, self.twist + rate - kf.twist)
+        fit = match.fit
+        if not (np.isfinite(match.distal_rad) and np.isfinite(fit.stderr_rad)):
             return rate, var_prev, False
-        var_key = var_k + (fit.stderr_rad * STDERR_INFLATION) ** 2
-        via_prev, via_key = self.twist + rate, twist_k + fit.rate_rad
+        self.limb.add_profile(fit, ff.time_s)
+        scale = match.distal_rad / fit.rate_rad if fit.rate_rad else 1.0
+        var_key = kf.variance + (fit.stderr_rad * abs(scale) * STDERR_INFLATION) ** 2
+        via_prev, via_key = self.twist + rate, kf.twist + match.distal_rad
         fused = (via_prev * var_key + via_key * var_prev) / (var_prev + var_key)
         return fused - self.twist, var_prev * var_key / (var_prev + var_key), True
 
-    def _renew_keyframe(self, ff: FlowFrame, ends, others, matched: bool) -> None:
+    def _renew_keyframe(self, current: _Seen, matched: bool) -> None:
         """This frame becomes the keyframe when there is none, when the keyframe could not be matched, or when
         the link has turned (about its axis or across it) more than ``keyframe_max_deg`` since."""
         limit = math.radians(self.config.keyframe_max_deg)
         kf = self.keyframe
-        if kf is None or not matched or abs(self.twist - kf[2]) > limit or _swing(kf[1], ends) > limit:
-            self.keyframe = (ff, ends, self.twist, self.twist_var, others)
+        if kf is None or not matched or abs(self.twist - kf.twist) > limit or _swing(kf.ends, current.ends) > limit:
+            self.keyframe = _Keyframe(current.ff, current.ends, self.twist, current.others, self.twist_var)
 
     def _vote(self, flow: Flow3D, T: np.ndarray, ends_prev) -> tuple[float, float, int, float]:
         v = flow.valid
@@ -255,10 +445,13 @@ class LinkTwist:
         else:
             residual = flow.end[v] - flow.start[v]
         votes = vote(residual @ L, self.config)
-        z = votes.counts["+z"] + votes.counts["-z"]
-        conf = 0.0 if z == 0 else abs(votes.counts["+y"] - votes.counts["-y"]) / max(
-            votes.counts["+y"] + votes.counts["-y"], 1)
+        conf = 0.0 if votes.counts["+z"] + votes.counts["-z"] == 0 else abs(votes.counts["+y"] - votes.counts["-y"]) / \
+            max(votes.counts["+y"] + votes.counts["-y"], 1)
         return votes.direction * math.radians(self.config.vote_angle_deg), float("nan"), int(v.sum()), conf
+
+
+def _length(ends) -> float:
+    return float(np.linalg.norm(ends[1] - ends[0])) if ends is not None else float("nan")
 
 
 def _swing(ends_a, ends_b) -> float:
@@ -267,18 +460,37 @@ def _swing(ends_a, ends_b) -> float:
     return math.acos(float(np.clip(cos, -1.0, 1.0)))
 
 
-def surface_axis(normals: np.ndarray, marker_axis: np.ndarray, min_normals: int = 30) -> np.ndarray:
-    """The limb's long axis: the direction along which its surface normals (N, 3) do not vary (the smallest
-    eigenvector of their covariance: a cylinder's normals are all perpendicular to its axis, a tapered limb's
-    all make the same angle with it), with the sign of the marker line.
+def _fractions(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Each point's position along the link, 0 at the ``from`` marker and 1 at the ``to`` marker, measured along
+    the limb's axis (the markers sit off the axis, at the same position along it as their joints)."""
+    span = float((to_pt - from_pt) @ axis)
+    return (points - from_pt) @ axis / span if abs(span) > 1e-6 else np.full(len(points), 0.5)
 
-    Markers sit a few centimetres off the axis at different offsets, so the line through them is tilted by a
-    few degrees (4.8-5.6 deg across the image on the benchmark arms), and when the limb swings a twist measured
-    about a tilted line picks up a share of the swing. Until session 5 the axis was the principal direction of
-    the selected surface points, which tilts with the outline of the selection (the hand, the marker
-    exclusions): on the Qualisys walk 2.4 +- 2.8 / 2.6 +- 1.3 deg off across the image (L/R), against 0.8 +- 0.8 /
-    -0.3 +- 0.4 from the normals (left arm's 1-s window 5.0 -> 3.4 deg).
-    """
+
+def _axis_point_guess(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray) -> np.ndarray:
+    """A point on a limb's axis from its visible surface points (N, 3): their centroid moved away from the camera
+    by pi/4 of the half-width (the centroid of the visible half of a cylinder lies that far in front of its
+    axis)."""
+    L = link_frame(from_pt, to_pt)
+    centroid = points.mean(axis=0) if len(points) else 0.5 * (from_pt + to_pt)
+    ys = (points - centroid) @ L[:, 1]
+    half_width = 0.5 * float(np.percentile(ys, 95) - np.percentile(ys, 5)) if len(ys) > 4 else 0.03
+    return centroid + (math.pi / 4.0) * half_width * L[:, 2]
+
+
+def _rotation_about(axis: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
+    """4x4 rotation by ``angle`` about the line through ``centre`` along unit ``axis``."""
+    R = axis_angle_matrix(axis, angle)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, centre - R @ centre
+    return out
+
+
+def surface_axis(normals: np.ndarray, marker_axis: np.ndarray, min_normals: int = 30) -> np.ndarray:
+    """One frame's estimate of the limb's long axis: the direction along which its surface normals (N, 3) do not
+    vary (the smallest eigenvector of their covariance: a cylinder's normals are all perpendicular to its axis,
+    a tapered limb's all make the same angle with it), with the sign of the marker line. :class:`LimbModel`
+    pools the same statistic over time."""
     n = normals[np.isfinite(normals).all(axis=1)]
     if len(n) < min_normals:
         return marker_axis
@@ -289,18 +501,4 @@ def surface_axis(normals: np.ndarray, marker_axis: np.ndarray, min_normals: int 
     return axis * np.sign(axis @ marker_axis)
 
 
-def rotate_about_limb(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, angle: float) -> np.ndarray:
-    """Turn (N, 3) limb surface points by ``angle`` about the limb's axis, estimated from the points: parallel
-    to the marker line, through their centroid moved away from the camera by pi/4 of the half-width (the
-    centroid of the visible half of a cylinder lies that far in front of its axis)."""
-    L = link_frame(from_pt, to_pt)
-    x, y, z = L[:, 0], L[:, 1], L[:, 2]
-    centroid = points.mean(axis=0)
-    ys = (points - centroid) @ y
-    half_width = 0.5 * float(np.percentile(ys, 95) - np.percentile(ys, 5)) if len(ys) > 4 else 0.03
-    centre = centroid + (math.pi / 4.0) * half_width * z
-    R = axis_angle_matrix(x, angle)
-    return (points - centre) @ R.T + centre
-
-
-__all__ = ["LinkTwist", "TwistEstimate"]
+__all__ = ["LimbModel", "LinkTwist", "TwistEstimate", "surface_axis"]
