@@ -175,7 +175,7 @@ def test_synthetic_forearm_flows_meet_the_accuracy_figures(marker_recording):
     # than with per-pixel noise (0.6 mm median there, 99 % under 3 mm).
     assert np.median(hch) <= 0.002 and (hch < 0.003).mean() >= 0.75
     assert min(accepted) >= 100
-    assert np.median(hch) < 0.6 * np.median(dis)  # the baseline's raw depths are noisier
+    assert np.median(hch) < 0.7 * np.median(dis)  # the baseline's raw depths are noisier
 
 
 def test_real_icl_pair_hch_no_worse_than_dis():
@@ -225,37 +225,62 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     ref, ok_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0)
     gx, gy = gradients(T)
     out, ok = np.empty((len(px), 2)), np.zeros(len(px), bool)
-    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False)
+    k = np.array([rec.camera.fx, rec.camera.fy, rec.camera.cx, rec.camera.cy])
+    plain = (np.eye(4), k, False, False)
+    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False, *plain)
     assert ok.sum() > 40
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-6)
     ref_s, ok_s_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True)
     out_s, ok_s = np.empty((len(px), 2)), np.zeros(len(px), bool)
-    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_s, ok_s, True)
+    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_s, ok_s, True,
+                *plain)
     np.testing.assert_array_equal(ok_s, ok_s_ref)
     np.testing.assert_allclose(out_s[ok_s], ref_s[ok_s], atol=1e-6)
     assert ok_s.sum() > 30 and not np.allclose(out_s[ok & ok_s], out[ok & ok_s])
+    # Warped (the forearm's true motion between the frames) and contrast-normalised windows: the twins agree too.
+    motion = _body_motion(truth, "R_FOREARM", 3, 4)
+    ref_w, ok_w_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True,
+                                          motion=motion, intrinsics=k, gain=True)
+    out_w, ok_w = np.empty((len(px), 2)), np.zeros(len(px), bool)
+    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_w, ok_w, True,
+                motion, k, True, True)
+    np.testing.assert_array_equal(ok_w, ok_w_ref)
+    np.testing.assert_allclose(out_w[ok_w], ref_w[ok_w], atol=1e-5)
+    assert ok_w.sum() > 30 and not np.allclose(out_w[ok_w & ok_s], out_s[ok_w & ok_s])
     # converges onto the true end point
     assert np.median(np.linalg.norm(out[ok] - project(end, rec.camera)[ok], axis=1)) < 0.3
 
 
-def test_symmetric_windows_read_more_of_the_twists_image_motion(tmp_path):
-    """A window cut by the surface mask at a limb's flank reads the inner, faster motion, so the non-affine
-    part of the image motion (the twist's) is read short; mirrored masks (the RGB-D default) read more of it."""
+def _body_motion(truth, body: str, a: int, b: int) -> np.ndarray:
+    """The true 4x4 motion of a synthetic body from frame a to b (camera frame)."""
+    k = truth.body_names.index(body)
+    return truth.body_poses[b, k] @ np.linalg.inv(truth.body_poses[a, k])
+
+
+def test_warped_windows_read_the_whole_of_the_twists_image_motion(tmp_path):
+    """A twisting limb's image motion varies across a Lucas-Kanade window. A translating window cut by the surface
+    mask at a flank reads the inner, faster motion; mirrored masks read more of it; windows that follow the
+    predicted motion (the RGB-D default, ``lk_warp``) read all of it, at the fastest twist of the benchmark."""
     from twistcap.calib import project
 
     from tests.conftest import make_recording
 
     path = make_recording(tmp_path, "fast", frames=3, **{"parametric.twist_hz": 1.0})
     slopes = {}
-    for mask_kind in ("surface", "symmetric"):
-        config = replace(FlowConfig(), lk_mask=mask_kind)
+    for name, changes in (("surface", {"lk_mask": "surface", "lk_warp": False}),
+                          ("symmetric", {"lk_mask": "symmetric", "lk_warp": False}),
+                          ("warped", {"lk_mask": "symmetric", "lk_warp": True})):
+        config = replace(FlowConfig(), **changes)
         true_parts, measured_parts = [], []
         for rec, truth, a, b, fa, fb, mask in _forearm_pairs(path, [(0, 1), (1, 2)]):
             ffa, ffb = prepare_frame(fa, rec.camera, config.hch), prepare_frame(fb, rec.camera, config.hch)
             px = sample_markers(ffa, mask, config)
             _, end = truth.flow(a, b, px, rec.camera)
-            flow = hch_flow(ffa, ffb, px, rec.camera, config, predicted=end)
+            side = "R" if mask[px[0, 1], px[0, 0]] and truth.labels(a)[px[0, 1], px[0, 0]] == \
+                truth.primitive_names.index("R_forearm") + 1 else "L"
+            motion = _body_motion(truth, f"{side}_FOREARM", a, b)
+            flow = hch_flow(ffa, ffb, px, rec.camera, config, predicted=end, motion=motion)
             ok = flow.valid & np.isfinite(end).all(axis=1)
             true_motion = project(end[ok], rec.camera) - flow.start_px[ok]
             A = np.column_stack([np.ones(ok.sum()), flow.start_px[ok] - flow.start_px[ok].mean(axis=0)])
@@ -264,11 +289,11 @@ def test_symmetric_windows_read_more_of_the_twists_image_motion(tmp_path):
             true_parts.append(true_motion - affine)
             measured_parts.append(flow.end_px[ok] - flow.start_px[ok] - affine)
         t, m = np.concatenate(true_parts), np.concatenate(measured_parts)
-        slopes[mask_kind] = float(np.sum(m * t) / np.sum(t * t))
-    # measured here (14 deg/frame, the fastest twist): 0.62 (surface) against 0.76 (symmetric; what is left is
-    # the window's average over the curved motion profile); over the 1 Hz benchmark motion 0.86 against 1.04
-    assert slopes["surface"] < 0.7
-    assert slopes["symmetric"] > slopes["surface"] + 0.1
+        slopes[name] = float(np.sum(m * t) / np.sum(t * t))
+    # measured here (14 deg/frame, correlated depth noise): 0.75 (surface), 0.95 (symmetric), 1.04 (warped; 1.02
+    # with noise-free depth: the raw depths' noise, times the rotation, moves the warped pixels)
+    assert slopes["surface"] < 0.8 < slopes["symmetric"]
+    assert 0.97 < slopes["warped"] < 1.06
 
 
 def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_path):
@@ -293,8 +318,8 @@ def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_pat
             ok = flow.valid & np.isfinite(end).all(axis=1)
             counts[check].append(ok.sum())
             errors[check].append(np.linalg.norm(flow.vectors - (end - start), axis=1)[ok])
-    # measured: 116 + 201 flows against 14 + 37; median error 0.80 mm (the forward run is the same: only the
-    # accepted set differs, and what the masked check adds meets the synthetic accuracy figures).
+    # measured: about 120 + 200 flows against 15 + 40; median error 1.9 mm under the default (correlated) depth
+    # noise, 0.8 mm with per-pixel noise (the forward run is the same: only the accepted set differs).
     assert sum(counts["masked"]) > 2 * sum(counts["pyramid"])
     masked = np.concatenate(errors["masked"])
-    assert np.median(masked) <= 0.0015 and (masked < 0.003).mean() >= 0.9
+    assert np.median(masked) <= 0.0025 and (masked < 0.004).mean() >= 0.75

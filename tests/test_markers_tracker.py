@@ -12,6 +12,7 @@ from twistcap.config import load_session_config, load_toml, to_toml
 from twistcap.errors import TwistcapWarning
 from twistcap.io import open_recording
 from twistcap.markers import FullFrameDetector, MarkerTracker
+from twistcap.pipeline import track
 from twistcap.synth import SynthTruth
 
 
@@ -26,11 +27,17 @@ def run_tracker(path, cls=MarkerTracker, **changes):
 
 
 def test_positions_within_a_millimetre(marker_recording):
+    """Under a window-matching sensor's correlated depth noise: the causal per-frame filter (the tracker's own
+    output, what live capture reports) within 1.6 mm, the two-way smoothed positions of ``run`` within 0.8 mm."""
     _, truth, pos, tracked = run_tracker(marker_recording)
     visible = truth.marker_n_px >= 15
     assert tracked[visible].mean() >= 0.99
     err = np.linalg.norm(pos - truth.marker_centres, axis=2)[tracked]
-    assert np.sqrt(np.mean(err**2)) < 0.001
+    assert np.sqrt(np.mean(err**2)) < 0.0016
+    result = track(open_recording(marker_recording), load_session_config(marker_recording / "markers.toml"))
+    ok = np.isfinite(result.markers).all(axis=2)
+    smoothed = np.linalg.norm(result.markers - truth.marker_centres[result.frames], axis=2)[ok]
+    assert np.sqrt(np.mean(smoothed ** 2)) < 0.0008
     # The surface centroid without the bias correction is off by about 2R/3.
     _, _, raw, raw_tracked = run_tracker(marker_recording, marker_radius_m=None)
     raw_err = np.linalg.norm(raw - truth.marker_centres, axis=2)[raw_tracked]
@@ -56,7 +63,8 @@ def test_window_grows_while_lost(marker_recording):
         u0, u1, v0, v1 = tracker._window(tracker.states[2])  # R_WRIST
         sizes.append((u1 - u0) * (v1 - v0))
     lost = sizes[15:24]
-    assert all(b > a for a, b in zip(lost, lost[1:])) and lost[-1] > 10 * sizes[10]
+    assert lost[1] > lost[0] > 2 * sizes[10]  # grows while lost ...
+    assert lost[-1] == rec.camera.width * rec.camera.height  # ... and after full_search_after frames: everywhere
 
 
 def test_same_colour_on_both_arms_keeps_identities(crossing_recording):

@@ -83,6 +83,8 @@ class TrackerConfig:
     adapt_max_shift: tuple[int, int, int] = (6, 50, 70)  # bound on the drift of the range centre (H, S, V)
     init_max_distance_px: float = 60.0  # initial_px hint: nearest blob within this distance
     full_frame: bool = False  # baseline: threshold and label the whole image, no prediction
+    filter_depth: bool = True  # filter each marker's distance along its ray over time (markers.smoothing)
+    full_search_after: int = 3  # a marker lost this many frames is searched for in the whole image again
 
     def __post_init__(self) -> None:
         check_positive(self, "min_px", "window_radius_factor", "depth_outlier_m", "init_max_distance_px")

@@ -46,10 +46,13 @@ class Pipeline:
         Markers by full-frame detection without prediction (a comparison baseline), no twist.
     timer
         Where per-stage times are booked (a fresh :class:`StageTimer` by default).
+    fps
+        The nominal frame rate: the time step of the stages' filters (frames may come with gaps).
     """
 
     def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None,
-                 twist: bool | None = None, baseline: bool = False, timer: StageTimer | None = None) -> None:
+                 twist: bool | None = None, baseline: bool = False, timer: StageTimer | None = None,
+                 fps: float = 30.0) -> None:
         from .markers import FullFrameDetector, MarkerTracker
         from .twist import LinkTwist
 
@@ -64,7 +67,7 @@ class Pipeline:
             raise InputError("the full-frame baseline tracks markers only (no twist)")
         self.baseline = baseline
         self.markers = FullFrameDetector(config, camera) if baseline else \
-            MarkerTracker(config, camera, stereo_q=stereo_q)
+            MarkerTracker(config, camera, stereo_q=stereo_q, fps=fps)
         stereo = stereo_q is not None
         self.links = [LinkTwist(link, config, camera, stereo=stereo) for link in config.twist_links] \
             if self.twist else []
@@ -115,7 +118,7 @@ def process(recording: Recording, config: SessionConfig, *, twist: bool | None =
     """
     timer = timer or StageTimer()
     pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                        timer=timer)
+                        timer=timer, fps=recording.fps)
     for frame in DecodedFrames(recording, timer):
         yield pipeline.step(frame)
 
@@ -138,8 +141,8 @@ def session_record(recording_facts: dict, config: SessionConfig, pipeline: Pipel
 
 
 def run(recording: Recording, config: SessionConfig, out: str | Path | None = None, *, twist: bool | None = None,
-        baseline: bool = False, progress: Progress | None = None, stop: threading.Event | None = None
-        ) -> RunResult:
+        baseline: bool = False, progress: Progress | None = None, stop: threading.Event | None = None,
+        smooth: bool = True) -> RunResult:
     """The main job: markers, invisible-marker flow and twist over a whole recording.
 
     Parameters
@@ -152,6 +155,10 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     stop
         Checked between frames: once set, the run ends after the current frame and keeps everything processed
         so far (session.json says ``"ended": "stopped"``). Ctrl-C during a run does the same.
+    smooth
+        The whole recording is at hand: smooth each marker's distance along its ray both ways
+        (:func:`twistcap.markers.smoothing.smooth_trajectories`) before writing markers.csv; the per-frame
+        stream (:func:`process`, live capture) has the causal filter only.
 
     >>> import twistcap
     >>> rec = twistcap.open_recording(getfixture("example_recording"))
@@ -161,14 +168,14 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     """
     timer = StageTimer()
     pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                        timer=timer)
+                        timer=timer, fps=recording.fps)
     stats = SessionStats(config.marker_names, [link.name for link in config.twist_links] if pipeline.twist else [])
     collector = ResultCollector(config.marker_names)
     writer = None
     if out is not None:
         from .io.session_writer import SessionWriter
 
-        writer = SessionWriter(out, twist=pipeline.twist)
+        writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth, fps=recording.fps)
     decoded = DecodedFrames(recording, timer)
     frames = iter(decoded)
     ended = "complete"
@@ -192,10 +199,14 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
             stats.add(result)
             if progress:
                 progress(stats.frames, len(recording))
-        session = session_record(recording.describe(), config, pipeline, stats.frames, stats.quality(), ended=ended)
+        with timer.stage("smooth"):
+            if smooth:
+                collector.smooth(recording.fps)
+        session = session_record(recording.describe(), config, pipeline, stats.frames, stats.quality(), ended=ended,
+                                 extra={"markers_smoothed": smooth})
         session["timing"]["decode_seconds_in_reader_thread"] = round(decoded.reader_seconds, 4)
         if writer is not None:
-            writer.commit(session)
+            writer.commit(session, markers=collector.smoothed if smooth else None)
     except BaseException:
         if writer is not None:
             writer.abort()

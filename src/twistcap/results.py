@@ -124,20 +124,33 @@ class ResultCollector:
     frames: list[int] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
     positions: list[np.ndarray] = field(default_factory=list)
+    measured: list[np.ndarray] = field(default_factory=list)
     links: dict[str, list[tuple]] = field(default_factory=dict)
+    smoothed: np.ndarray | None = None  # (T, N, 3) after :meth:`smooth`
 
     def add(self, result: FrameResult) -> None:
         self.frames.append(result.index)
         self.times.append(result.time_s)
-        self.positions.append(np.stack([m.position if m.tracked else np.full(3, np.nan) for m in result.markers])
+        nan = np.full(3, np.nan)
+        self.positions.append(np.stack([m.position if m.tracked else nan for m in result.markers])
                               if result.markers else np.zeros((0, 3)))
+        self.measured.append(np.stack([(m.measured if m.measured is not None else m.position) if m.tracked else nan
+                                       for m in result.markers]) if result.markers else np.zeros((0, 3)))
         for e in result.twist:
             self.links.setdefault(e.link, []).append((e.rate_deg, e.twist_deg, e.proximal_twist_deg, e.direction,
                                                       e.n_flows, e.confidence))
 
+    def smooth(self, fps: float) -> None:
+        """Two-way smoothed markers from the frames' own measurements (markers.smoothing)."""
+        from .markers.smoothing import smooth_trajectories
+
+        if self.frames:
+            self.smoothed = smooth_trajectories(np.stack(self.measured), np.asarray(self.times), fps)
+
     def finish(self, session: dict, out: Path | None) -> RunResult:
         T, N = len(self.frames), len(self.marker_names)
-        markers = np.stack(self.positions).astype(np.float64) if T else np.zeros((0, N, 3))
+        markers = self.smoothed if self.smoothed is not None else \
+            (np.stack(self.positions).astype(np.float64) if T else np.zeros((0, N, 3)))
         twist = {}
         for name, rows in self.links.items():
             cols = list(zip(*rows)) if rows else [()] * 6

@@ -97,13 +97,18 @@ class Frame:
 
 @dataclass(frozen=True)
 class MarkerObservation:
-    """One marker in one frame. Coordinates are NaN when the marker is lost."""
+    """One marker in one frame. Coordinates are NaN when the marker is lost.
+
+    ``position`` is filtered over the frames so far (its distance along the viewing ray, causally: see
+    :mod:`twistcap.markers.smoothing`); ``measured`` is this frame's measurement alone.
+    """
 
     name: str
     position: np.ndarray  # (3,) metres, camera frame
     pixel: np.ndarray  # (2,) blob centroid (u, v)
     n_px: int
     state: str  # "tracked" or "lost"
+    measured: np.ndarray | None = None  # (3,) this frame's own measurement (None: same as position)
 
     @property
     def tracked(self) -> bool:

@@ -56,7 +56,8 @@ def _cubic_row(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.ndarray, starts: np.ndarray,
                         initial: np.ndarray, half: int, radius_m: float, iterations: int = 15,
-                        eps: float = 0.005, min_eigenvalue: float = 1e-3, symmetric: bool = False
+                        eps: float = 0.005, min_eigenvalue: float = 1e-3, symmetric: bool = False,
+                        motion: np.ndarray | None = None, intrinsics: np.ndarray | None = None, gain: bool = False
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Refine ``initial`` (M, 2) positions in ``image`` of the windows around integer ``starts`` (M, 2) of
     ``template``. Returns (positions (M, 2), ok (M,)); not ok when fewer than 12 same-surface pixels, or
@@ -69,7 +70,13 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
     the accepted flows of the synthetic benchmark motions (1 Hz twist, Qualisys walk): the twist's share of
     the image motion (what an affine motion does not explain) is read 11-20 % short with the plain mask and
     within 4 % with the symmetric one; at the fastest twist (14 deg/frame) 38 % and 24 % short, the rest being
-    the window's average over the curved motion profile."""
+    the window's average over the curved motion profile.
+
+    ``motion`` (4x4) and ``intrinsics`` (fx, fy, cx, cy): each window pixel is compared where the predicted rigid
+    motion takes its point relative to the centre (a warped window: the twist's image motion varies across a
+    window, and a translating one read the image motion of the synthetic forearms 1.4 % short; warped, 0.1 %).
+    ``gain``: the sampled window is scaled to the template's contrast (shading that changes as a surface turns
+    through it)."""
     T = template.astype(np.float32)
     I = image.astype(np.float32)
     gx, gy = gradients(T)
@@ -88,6 +95,18 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
         m = inside & (d3 <= radius_m)
         if symmetric:  # dx, dy run over a square centred on 0: the reversed order is the mirror image
             m &= m[::-1]
+        ox, oy = dx.astype(np.float64), dy.astype(np.float64)
+        if motion is not None:
+            moved = points_a[ys, xs].astype(np.float64) @ motion[:3, :3].T + motion[:3, 3]
+            centre = points_a[v, u].astype(np.float64) @ motion[:3, :3].T + motion[:3, 3]
+            fx, fy, cx0, cy0 = intrinsics
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pu, pv = fx * moved[:, 0] / moved[:, 2] + cx0, fy * moved[:, 1] / moved[:, 2] + cy0
+                cu, cv = fx * centre[0] / centre[2] + cx0, fy * centre[1] / centre[2] + cy0
+            if not (np.isfinite(cu) and np.isfinite(cv)):
+                continue
+            ox, oy = pu - cu, pv - cv
+            m &= np.isfinite(ox) & np.isfinite(oy)
         n = int(m.sum())
         if n < 12:
             continue
@@ -101,8 +120,10 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
         Ainv = np.linalg.inv(A)
         cx, cy = float(iu), float(iv)
         for _ in range(iterations):
-            s = _bilinear(I, cx + dx[m], cy + dy[m])
-            e = (s - s.mean()) - t
+            s = _bilinear(I, cx + ox[m], cy + oy[m])
+            s = s - s.mean()
+            scale = np.sqrt((t @ t) / (s @ s)) if gain and s @ s > 0 else 1.0
+            e = scale * s - t
             d = Ainv @ (G.T @ e)
             cx -= d[0]
             cy -= d[1]
@@ -170,3 +191,4 @@ def stereo_lk_reference(left: np.ndarray, right: np.ndarray, depth: np.ndarray, 
             out[i], ok[i] = p[0], True
             var[i] = float(e @ e) / max(len(dx) - 4, 1) * Ainv[0, 0]  # residual variance x (J^T J)^-1 [d, d]
     return out, ok, var
+

@@ -256,10 +256,10 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     image = _float_planes(ff_b)[0]
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
-    warp = _window_warp(camera, motion, config)
+    m, k, warp = _window_warp(camera, motion, config)
     K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
-                refined, status, _symmetric(ff_a, config), *warp, config.lk_gain)
+                refined, status, _symmetric(ff_a, config), m, k, warp, config.lk_gain)
     p1 = np.where(status[:, None], refined, end_uv[sel])
     if config.lk_back_check == "masked" and pred_uv is not None:
         # The masked tracker started where the predicted motion puts the start: it knows neither the start
@@ -309,9 +309,10 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     start = np.where(known[:, None], initial + (anchor - ends), anchor)  # for the whole-pixel window
     back = np.empty((len(ends), 2))
     ok = np.zeros(len(ends), dtype=np.bool_)
+    m, k, use = warp
     K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
-                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), *warp,
-                config.lk_gain)
+                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
+                use, config.lk_gain)
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
     return back + (ends - anchor), ok & inside & known
 

@@ -25,11 +25,16 @@ class SessionWriter:
         Whether the session measures twist (writes twist.csv and palm.csv).
     flush
         Flush every frame's rows to the operating system (live capture: rows are on disk as they come).
+    smooth_markers
+        markers.csv is written at :meth:`commit` from the positions given there (the two-way smoothed ones of a
+        whole recording) instead of row by row.
     """
 
-    def __init__(self, out: str | Path, *, twist: bool, flush: bool = False) -> None:
+    def __init__(self, out: str | Path, *, twist: bool, flush: bool = False, smooth_markers: bool = False,
+                 fps: float = 30.0) -> None:
         self.out = Path(out)
         self.flush = flush
+        self.deferred: list[tuple] | None = [] if smooth_markers else None
         self._stack = contextlib.ExitStack()
         self._handles = [self._stack.enter_context(atomic_file(self.out / "markers.csv", newline=""))]
         self.markers = MarkerCsvWriter(self._handles[0])
@@ -43,7 +48,10 @@ class SessionWriter:
 
     def write(self, result) -> None:
         """Rows of one :class:`twistcap.results.FrameResult`."""
-        self.markers.write(result.index, result.time_s, result.markers)
+        if self.deferred is not None:
+            self.deferred.append((result.index, result.time_s, result.markers))
+        else:
+            self.markers.write(result.index, result.time_s, result.markers)
         if self.twist is not None:
             for e in result.twist:
                 self.twist.write(result.index, result.time_s, e)
@@ -52,8 +60,16 @@ class SessionWriter:
             for h in self._handles:
                 h.flush()
 
-    def commit(self, session: dict) -> None:
-        """Rename the row files into place, then write ``session.json``."""
+    def commit(self, session: dict, markers=None) -> None:
+        """Rename the row files into place, then write ``session.json``. ``markers`` (T, N, 3): the positions of
+        deferred marker rows, in the order the frames came."""
+        if self.deferred is not None:
+            from dataclasses import replace
+
+            for k, (index, time_s, observations) in enumerate(self.deferred):
+                rows = observations if markers is None else \
+                    [replace(o, position=markers[k, i]) if o.tracked else o for i, o in enumerate(observations)]
+                self.markers.write(index, time_s, rows)
         self._stack.close()
         write_session(self.out / "session.json", session)
         self.done = True

@@ -91,3 +91,34 @@ def marker_position(points: np.ndarray, *, radius_m: float | None = None, outlie
     # A sliver of a sphere (a marker almost hidden) can send the fit astray: the centre cannot lie farther
     # than a radius from the points' mean. Keep the plain shift then.
     return centre if float(np.linalg.norm(centre - mean)) <= radius_m else start
+
+
+def depth_on_ray(points: np.ndarray, ray: np.ndarray, radius: float, initial: float, *, iterations: int = 4,
+                 outlier_m: float = 0.03) -> float:
+    """Distance t along the unit viewing ``ray`` (3,) of the centre of the sphere of ``radius`` that best fits the
+    (N, 3) ``points`` when the centre is constrained to that ray (Gauss-Newton on |p - t ray| - R from
+    ``initial``). NaN without valid points.
+
+    The ray through the blob's image centroid is where a sphere's centre is (its image is centred on the centre's
+    projection to within (R/Z)^2), and that centroid comes from the colours, not from the depths. A free sphere
+    fit moves its centre sideways with the depth noise across the cap: a window-matching sensor's correlated
+    noise tilts the whole cap, and the free fit's error was 1.5-2.6 mm across the ray against 1.0-1.9 mm along it
+    on the synthetic markers at 1.2-1.5 m."""
+    pts = robust_points(points, outlier_m)
+    if len(pts) == 0:
+        return float("nan")
+    t = float(initial)
+    for _ in range(iterations):
+        d = pts - t * ray
+        dist = np.sqrt((d * d).sum(axis=1))
+        np.maximum(dist, 1e-9, out=dist)
+        r = dist - radius
+        j = -(d @ ray) / dist  # d(dist)/dt
+        jj = float(j @ j)
+        if jj <= 0:
+            break
+        step = -float(j @ r) / jj
+        t += step
+        if abs(step) < 1e-7:
+            break
+    return t

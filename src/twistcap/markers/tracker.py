@@ -21,6 +21,8 @@ from ..config import MarkerSpec, SessionConfig
 from ..errors import InputError, TwistcapWarning
 from ..types import CameraModel, Frame, MarkerObservation
 from ._kernels import blob_position, component_pixels, mean_hsv_at
+from .centroid import depth_on_ray
+from .smoothing import DepthFilter
 from .hsv import adapt_center, range_bounds, range_center, threshold
 
 _NAN3 = np.full(3, np.nan)
@@ -41,6 +43,8 @@ class _State:
     lost: int = 0
     seen: bool = False
     bounds: tuple = ()
+    depth: DepthFilter = field(default_factory=DepthFilter)
+    time_s: float | None = None  # of the last detection
 
     def refresh_bounds(self) -> None:
         self.bounds = range_bounds(self.center, self.half)
@@ -105,10 +109,13 @@ class MarkerTracker:
     >>> # for frame in recording: observations = tracker.update(frame)
     """
 
-    def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None) -> None:
+    def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None,
+                 fps: float = 30.0) -> None:
         """``stereo_q``: the disparity-to-depth matrix of a rectified stereo pair; markers are then
-        triangulated from their blob centroids in both images (frames must carry ``right``)."""
+        triangulated from their blob centroids in both images (frames must carry ``right``). ``fps``: the
+        nominal frame rate (the filters' time step; frames may arrive with gaps)."""
         self.config = config
+        self.fps = float(fps)
         self.tc = config.tracker
         self.camera = camera
         self.stereo_q = None if stereo_q is None else np.asarray(stereo_q, dtype=np.float64)
@@ -127,8 +134,8 @@ class MarkerTracker:
         """(u0, u1, v0, v1) end-exclusive; the whole image before the first detection."""
         W, H = self.camera.width, self.camera.height
         p = s.predicted()
-        if p is None or self.tc.full_frame:
-            return 0, W, 0, H
+        if p is None or self.tc.full_frame or 0 < self.tc.full_search_after <= s.lost:
+            return 0, W, 0, H  # lost for a while (hidden, or out of view and back elsewhere): look everywhere
         tc = self.tc
         speed = abs(s.vel[0]) + abs(s.vel[1])
         half = tc.window_radius_factor * s.radius_px + tc.speed_factor * speed + tc.window_margin_px
@@ -285,6 +292,8 @@ class MarkerTracker:
                     position = self._triangulate(frame, s, b)
                 if position is None:
                     position = blob_position(points, b.rows, b.cols, radius, self.tc.depth_outlier_m, 3)
+                    if radius > 0 and position[2] == position[2] and self._whole(b, position, radius):
+                        position = self._on_centroid_ray(points, b, position, radius)
                 if s.pos is not None and s.lost == 0 and position[2] == position[2]:
                     if abs(position[2] - (s.pos[2] + s.vel3[2])) > self.tc.depth_gate_m:
                         position = None  # same colour, wrong depth: not this marker
@@ -292,8 +301,9 @@ class MarkerTracker:
                 self._mark_lost(s)
                 out.append(MarkerObservation(s.spec.name, _NAN3, _NAN2, 0, "lost"))
                 continue
+            filtered = self._filtered(s, position, frame.time_s)
             self._mark_found(s, b, position)
-            out.append(MarkerObservation(s.spec.name, position, np.array([b.u, b.v]), b.area, "tracked"))
+            out.append(MarkerObservation(s.spec.name, filtered, np.array([b.u, b.v]), b.area, "tracked", position))
         if self.frames_seen == 0:
             missing = [s.spec.name for s in self.states if not s.seen]
             if missing:
@@ -301,6 +311,25 @@ class MarkerTracker:
                               f"until seen", TwistcapWarning, stacklevel=2)
         self.frames_seen += 1
         return out
+
+    def _whole(self, b: _Blob, position: np.ndarray, radius: float) -> bool:
+        """Whether the blob shows the whole marker: clear of the image border and about as large as a sphere of
+        ``radius`` at ``position`` looks (a partly hidden marker's centroid is off its centre)."""
+        W, H = self.camera.width, self.camera.height
+        r_px = self.camera.fx * radius / float(position[2])
+        if b.cols.min() <= 0 or b.rows.min() <= 0 or b.cols.max() >= W - 1 or b.rows.max() >= H - 1:
+            return False
+        return b.area >= 0.8 * math.pi * r_px * r_px
+
+    def _on_centroid_ray(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> np.ndarray:
+        """The marker's centre on the ray through its blob's image centroid (:func:`depth_on_ray`)."""
+        from ..calib.camera import normalized_coordinates
+
+        x, y = normalized_coordinates(np.array([b.u]), np.array([b.v]), self.camera)
+        ray = np.array([x[0], y[0], 1.0])
+        ray /= np.linalg.norm(ray)
+        t = depth_on_ray(points[b.rows, b.cols], ray, radius, float(position @ ray), outlier_m=self.tc.depth_outlier_m)
+        return t * ray if np.isfinite(t) else position
 
     def _triangulate(self, frame: Frame, s: _State, b: _Blob) -> np.ndarray | None:
         """Marker centre from its blob's centroid in both rectified images: the image of a sphere is centred
@@ -326,6 +355,16 @@ class MarkerTracker:
             return None
         X = self.stereo_q @ np.array([b.u, b.v, b.u - best.u, 1.0])
         return X[:3] / X[3] if X[3] != 0 and X[2] / X[3] > 0 else None
+
+    def _filtered(self, s: _State, position: np.ndarray, time_s: float) -> np.ndarray:
+        """The position with its distance along the ray filtered over the frames since the marker was last
+        (re)acquired (:class:`DepthFilter`)."""
+        if s.lost > 0 or s.time_s is None or not self.config.tracker.filter_depth:
+            s.depth.reset()
+        dt = 1.0 if s.time_s is None else max((time_s - s.time_s) * self.fps, 1e-3)
+        s.time_s = time_s
+        distance = float(np.linalg.norm(position))
+        return position * (s.depth.update(distance, dt) / distance)
 
     def _mark_found(self, s: _State, b: _Blob, position: np.ndarray) -> None:
         tc = self.tc

@@ -31,6 +31,7 @@ from .select import limb_surface, link_region
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
+PROFILE_PRIOR_FADE_S = 2.0  # the profile's rigid prior fades with this time constant
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,8 +99,9 @@ class LimbModel:
 
     def __init__(self, config) -> None:
         self.config = config
-        self.sxx = self.sxy = 0.0  # profile regression of slope on twist, weighted
+        self.sxx = self.sxy = 0.0  # profile regression of slope on twist
         self._profile_time: float | None = None
+        self._profile_start: float | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -178,6 +180,8 @@ class LimbModel:
         decay = 1.0 if last is None or self.config.profile_memory_s <= 0 else \
             math.exp(-max(time_s - last, 0.0) / self.config.profile_memory_s)
         self._profile_time = time_s
+        if self._profile_start is None:
+            self._profile_start = time_s
         # Unweighted: under correlated depth noise the fits' own standard errors are optimistic, and the matches
         # that turned most (the keyframe's) weigh most anyway.
         self.sxx = decay * self.sxx + fit.rate_rad ** 2
@@ -188,8 +192,11 @@ class LimbModel:
         ``mean_fraction`` on average."""
         if self.config.profile != "linear" or not np.isfinite(mean_fraction):
             return 0.0
-        # Prior: rigid, with the weight of `profile_prior` matches that turned by 5 deg.
-        prior = self.config.profile_prior * math.radians(5.0) ** 2
+        # Prior: rigid, with the weight of `profile_prior` matches that turned by 5 deg, fading as data come in (a
+        # prior that stays shrinks a real profile: 5 % of the slope after 6 s on the synthetic forearms).
+        elapsed = 0.0 if self._profile_time is None or self._profile_start is None else \
+            self._profile_time - self._profile_start
+        prior = self.config.profile_prior * math.radians(5.0) ** 2 * math.exp(-elapsed / PROFILE_PRIOR_FADE_S)
         rho = self.sxy / (self.sxx + prior)  # slope per unit of twist at the mean position
         beta = float(np.clip(rho / (1.0 + rho * (1.0 - mean_fraction)), -0.5, 1.2))
         # A small beta is not told apart from a rigid limb: depth noise that varies along the limb reads a few

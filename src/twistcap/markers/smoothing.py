@@ -1,0 +1,144 @@
+"""Temporal filtering of a marker's distance along its viewing ray.
+
+A marker's direction comes from its blob's image centroid (precise: colours, not depths); its distance along that
+ray from the blob's depths, which a window-matching sensor makes noisy and correlated over the whole blob (1.0-1.9
+mm per frame on the synthetic markers at 1.2-1.5 m, against 0.2 mm across the ray). Depth changes smoothly with
+time, so a constant-velocity Kalman filter on the distance averages that noise out. How fast the marker may
+accelerate is not known in advance (a walking arm, a tennis serve), so a bank of filters runs with process noises
+from 1e-8 to 1e-3 (m/frame^2)^2 and the one whose innovations are likeliest is used: adaptive, with no setting
+for the user to tune. The measurement noise is read off the track itself (second differences of a smooth signal
+are mostly noise).
+
+:class:`DepthFilter` is the causal filter the tracker runs on every frame (live capture reports it);
+:func:`smooth_depths` is the two-way (Rauch-Tung-Striebel) smoother that ``run`` applies to a whole recording.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+PROCESS_NOISES = 10.0 ** np.arange(-8.0, -2.5, 1.0)  # (m / frame^2)^2 per frame: the bank
+MIN_SIGMA_M = 2e-4  # measurement noise floor (the track's own estimate can be near zero on noise-free data)
+
+
+def measurement_variance(z: np.ndarray) -> float:
+    """Noise variance of a (mostly) smooth series from its second differences (robust: median absolute value).
+    For white noise of variance r, a second difference has variance 6 r."""
+    d2 = np.diff(z[np.isfinite(z)], 2) if np.isfinite(z).sum() > 3 else np.zeros(0)
+    if len(d2) < 3:
+        return MIN_SIGMA_M ** 2
+    return max((1.4826 * float(np.median(np.abs(d2)))) ** 2 / 6.0, MIN_SIGMA_M ** 2)
+
+
+def _predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-velocity prediction for a bank: x (K, 2), P (K, 2, 2), q (K,)."""
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = np.array([[dt ** 4 / 4.0, dt ** 3 / 2.0], [dt ** 3 / 2.0, dt ** 2]])
+    return x @ F.T, F @ P @ F.T + q[:, None, None] * Q
+
+
+class DepthFilter:
+    """Causal adaptive filter of one marker's distance along its ray (see the module docstring).
+
+    ``memory`` (frames) sets how far back the innovations that pick the model reach, and how many measurements
+    the noise estimate uses.
+    """
+
+    def __init__(self, memory: int = 30) -> None:
+        self.memory = memory
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None  # (K, 2) distance and its rate per frame, for each process noise
+        self.P: np.ndarray | None = None
+        self.score = np.zeros(len(PROCESS_NOISES))  # running log-likelihood of each model
+        self.recent: deque = deque(maxlen=self.memory)
+
+    def update(self, z: float, dt: float = 1.0) -> float:
+        """Filter a new measured distance ``z`` (metres) ``dt`` frames after the previous one; the estimate."""
+        self.recent.append(z)
+        r = measurement_variance(np.asarray(self.recent))
+        if self.x is None:
+            self.x = np.tile([z, 0.0], (len(PROCESS_NOISES), 1))
+            self.P = np.tile(np.diag([r, 1e-4]), (len(PROCESS_NOISES), 1, 1))
+            return z
+        x, P = _predict(self.x, self.P, PROCESS_NOISES, dt)
+        S = P[:, 0, 0] + r
+        v = z - x[:, 0]
+        forget = math.exp(-1.0 / self.memory)
+        self.score = forget * self.score - 0.5 * (np.log(S) + v * v / S)
+        K = P[:, :, 0] / S[:, None]
+        self.x = x + K * v[:, None]
+        self.P = P - K[:, :, None] * P[:, None, 0, :]
+        return float(self.x[int(np.argmax(self.score)), 0])
+
+
+def smooth_depths(z: np.ndarray, dt: np.ndarray | None = None) -> np.ndarray:
+    """Two-way smoothed distances (T,) of one marker; NaN stays NaN (a gap splits the track: nothing is invented
+    inside it, nothing leaks across it). ``dt`` (T,) frames since the previous sample (default 1)."""
+    z = np.asarray(z, dtype=np.float64)
+    dt = np.ones(len(z)) if dt is None else np.asarray(dt, dtype=np.float64)
+    out = np.full(len(z), np.nan)
+    finite = np.isfinite(z)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(int), [0]])))
+    for start, stop in zip(edges[::2], edges[1::2]):
+        out[start:stop] = _smooth_segment(z[start:stop], dt[start:stop])
+    return out
+
+
+def _smooth_segment(z: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    n = len(z)
+    if n < 4:
+        return z.copy()
+    r = measurement_variance(z)
+    K_models = len(PROCESS_NOISES)
+    xs = np.empty((n, K_models, 2))
+    Ps = np.empty((n, K_models, 2, 2))
+    xp = np.empty_like(xs)
+    Pp = np.empty_like(Ps)
+    x = np.tile([z[0], 0.0], (K_models, 1))
+    P = np.tile(np.diag([r, 1e-4]), (K_models, 1, 1))
+    score = np.zeros(K_models)
+    xs[0], Ps[0], xp[0], Pp[0] = x, P, x, P
+    for k in range(1, n):
+        x, P = _predict(x, P, PROCESS_NOISES, dt[k])
+        xp[k], Pp[k] = x, P
+        S = P[:, 0, 0] + r
+        v = z[k] - x[:, 0]
+        score -= 0.5 * (np.log(S) + v * v / S)
+        gain = P[:, :, 0] / S[:, None]
+        x = x + gain * v[:, None]
+        P = P - gain[:, :, None] * P[:, None, 0, :]
+        xs[k], Ps[k] = x, P
+    m = int(np.argmax(score))  # the likeliest process noise over the whole track
+    out = np.empty(n)
+    state = xs[-1, m]
+    out[-1] = state[0]
+    for k in range(n - 2, -1, -1):
+        F = np.array([[1.0, dt[k + 1]], [0.0, 1.0]])
+        C = Ps[k, m] @ F.T @ np.linalg.inv(Pp[k + 1, m])
+        state = xs[k, m] + C @ (state - xp[k + 1, m])
+        out[k] = state[0]
+    return out
+
+
+def smooth_trajectories(positions: np.ndarray, times_s: np.ndarray | None = None, fps: float | None = None
+                        ) -> np.ndarray:
+    """Markers (T, N, 3) (camera frame, NaN when lost) with each one's distance along its ray smoothed two ways
+    (:func:`smooth_depths`); the directions are kept."""
+    positions = np.asarray(positions, dtype=np.float64)
+    dt = None
+    if times_s is not None and fps:
+        dt = np.concatenate([[1.0], np.maximum(np.diff(times_s) * fps, 1e-3)])
+    out = positions.copy()
+    for k in range(positions.shape[1]):
+        distance = np.linalg.norm(positions[:, k], axis=1)
+        smoothed = smooth_depths(distance, dt)
+        out[:, k] = positions[:, k] * (smoothed / distance)[:, None]
+    return out
+
+
+__all__ = ["DepthFilter", "PROCESS_NOISES", "measurement_variance", "smooth_depths", "smooth_trajectories"]
