@@ -226,7 +226,8 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     gx, gy = gradients(T)
     out, ok = np.empty((len(px), 2)), np.zeros(len(px), bool)
     k = np.array([rec.camera.fx, rec.camera.fy, rec.camera.cx, rec.camera.cy])
-    plain = (np.eye(4), k, False, False)
+    planes = np.array([ffa.cache.planes[slot] for slot in describe_pixels(ffa, px)])
+    plain = (np.eye(4), k, planes, False, False)
     K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False, *plain)
     assert ok.sum() > 40
     np.testing.assert_array_equal(ok, ok_ref)
@@ -241,10 +242,10 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     # Warped (the forearm's true motion between the frames) and contrast-normalised windows: the twins agree too.
     motion = _body_motion(truth, "R_FOREARM", 3, 4)
     ref_w, ok_w_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True,
-                                          motion=motion, intrinsics=k, gain=True)
+                                          motion=motion, intrinsics=k, gain=True, planes=planes)
     out_w, ok_w = np.empty((len(px), 2)), np.zeros(len(px), bool)
     K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_w, ok_w, True,
-                motion, k, True, True)
+                motion, k, planes, True, True)
     np.testing.assert_array_equal(ok_w, ok_w_ref)
     np.testing.assert_allclose(out_w[ok_w], ref_w[ok_w], atol=1e-5)
     assert ok_w.sum() > 30 and not np.allclose(out_w[ok_w & ok_s], out_s[ok_w & ok_s])

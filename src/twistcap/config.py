@@ -138,7 +138,7 @@ class FlowConfig:
     spacing_px: int = 3  # minimum distance between invisible markers
     max_markers: int = 300  # per region (link)
     texture_quality: float = 0.02  # keep points whose texture score reaches this fraction of the best
-    min_texture: float = 1.0  # ... and at least this much (1 = "just enough", flow.match.texture_score)
+    min_texture: float = 0.3  # ... and at least this much (1 = "just enough", flow.match.texture_score)
     shape_weight: float = 0.0  # weight of surface relief in the sampling score (plain sleeves: try 1.0)
     search_radius_m: float = 0.012  # candidates within this 3D distance of the predicted position
     coarse_step_px: int = 2  # grid step of the first search pass (then 1-pixel refinement)
@@ -152,7 +152,7 @@ class FlowConfig:
     #                                 (from the predicted motion), or OpenCV's pyramidal one (from zero motion)
     lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
     lk_half_window_px: int = 6  # Lucas-Kanade window half size; 0: the HCH radius at the surface's depth
-    lk_min_eigenvalue: float = 1.0  # smaller eigenvalue of the window's gradient matrix (grey levels^2/px^2):
+    lk_min_eigenvalue: float = 0.5  # smaller eigenvalue of the window's gradient matrix (grey levels^2/px^2):
     #                                 windows without 2D texture are not refined
     coherence_px: float = 1.5  # reject image motions this far from their neighbours' median (0: off)
     coherence_neighbours: int = 8
@@ -250,6 +250,8 @@ class TwistConfig:
     #                     flows; a forearm's skin turns more at the wrist than at the elbow), or rigid throughout
     profile_memory_s: float = 20.0  # the profile's shape is a running estimate over about this long
     profile_prior: float = 30.0  # ... that starts rigid, with the weight of this many matches of 5 deg
+    axis: Literal["auto", "surface", "markers"] = "auto"  # the limb's axis: from its surface normals pooled over
+    #                     time, or the marker line; auto: surface on RGB-D, markers on stereo (whose normals are off)
     axis_memory_s: float = 0.5  # the limb's axis pools the surface normals of about this long (time constant)
     smoothing: Literal["none", "kalman"] = "none"  # kalman: see rate_change_deg (tried; not better here)
     rate_change_deg: float = 1.0  # Kalman process noise: expected change of the rate per frame (deg/frame)
@@ -289,6 +291,8 @@ class TwistConfig:
             resolved = replace(resolved, fit_space="joint" if refined_positions else "3d")
         if self.limb_filter == "auto":
             resolved = replace(resolved, limb_filter="off" if stereo else "on")
+        if self.axis == "auto":
+            resolved = replace(resolved, axis="markers" if stereo else "surface")
         return resolved
 
 

@@ -102,7 +102,8 @@ class Pipeline:
         return {"twist_method": self.config.twist.method,
                 "twist_for_sensor": {"sensor": "stereo" if stereo else "rgbd", "fit_space": c.fit_space,
                                      "frame_gap": c.frame_gap, "keyframe_max_deg": c.keyframe_max_deg,
-                                     "limb_filter": c.limb_filter, "lk_mask": self.config.flow.lk_mask_for(stereo)}}
+                                     "limb_filter": c.limb_filter, "axis": c.axis,
+                                     "lk_mask": self.config.flow.lk_mask_for(stereo)}}
 
 
 def process(recording: Recording, config: SessionConfig, *, twist: bool | None = None, baseline: bool = False,

@@ -485,9 +485,15 @@ def _same_surface(points, y, x, px, py, pz, radius):
 
 
 @njit(cache=True, fastmath=_FAST, inline="always")
-def _predicted_px(points, y, x, motion, k):
-    """Where the point seen at pixel (x, y) projects after the rigid ``motion`` (4x4): (u, v), NaN if unknown."""
-    px, py, pz = points[y, x, 0], points[y, x, 1], points[y, x, 2]
+def _predicted_px(plane, y, x, motion, k):
+    """Where the point seen at pixel (x, y) on ``plane`` (centroid, unit normal) projects after the rigid ``motion``
+    (4x4): (u, v), NaN if unknown."""
+    rx, ry = (x - k[2]) / k[0], (y - k[3]) / k[1]
+    den = plane[3] * rx + plane[4] * ry + plane[5]
+    if not abs(den) > 1e-9:
+        return np.nan, np.nan
+    depth = (plane[0] * plane[3] + plane[1] * plane[4] + plane[2] * plane[5]) / den
+    px, py, pz = rx * depth, ry * depth, depth
     X = motion[0, 0] * px + motion[0, 1] * py + motion[0, 2] * pz + motion[0, 3]
     Y = motion[1, 0] * px + motion[1, 1] * py + motion[1, 2] * pz + motion[1, 3]
     Z = motion[2, 0] * px + motion[2, 1] * py + motion[2, 2] * pz + motion[2, 3]
@@ -498,14 +504,17 @@ def _predicted_px(points, y, x, motion, k):
 
 @njit(cache=True, fastmath=_FAST)
 def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok,
-              symmetric, motion, intrinsics, warp, gain):
+              symmetric, motion, intrinsics, planes, warp, gain):
     """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``).
 
-    ``warp``: each window pixel is sampled where the predicted rigid ``motion`` (4x4, camera frame; its point
-    from ``points_a``, projected with ``intrinsics`` fx, fy, cx, cy) moves it relative to the centre, so that
-    the translation solved for is the centre's even where the motion varies across the window (a turning limb).
-    ``gain``: the sampled window is scaled to the template's contrast before comparing (a shading that changes
-    as the surface turns through it)."""
+    ``warp``: each window pixel is sampled where the predicted rigid ``motion`` (4x4, camera frame) moves it
+    relative to the centre, so that the translation solved for is the centre's even where the motion varies across
+    the window (a turning limb). The window's surface is the plane of its neighbourhood (``planes`` (M, 6):
+    centroid, unit normal; pixels are lifted onto it along their rays with ``intrinsics`` fx, fy, cx, cy, and
+    moved points projected the same way): raw depths' noise, times the rotation, would move the pixels around.
+    ``gain``: the sampled window is compared under a gain that varies linearly across it, and an offset, fitted
+    each iteration (a shading that changes as the surface turns through it; a uniform gain is not enough where
+    the shading's gradient is as strong as a faint print's)."""
     H, W = T.shape[0], T.shape[1]
     n_max = (2 * half + 1) ** 2
     t = np.empty(n_max)
@@ -524,7 +533,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         px0, py0, pz0 = points_a[v, u, 0], points_a[v, u, 1], points_a[v, u, 2]
         cu = cv = 0.0
         if warp:
-            cu, cv = _predicted_px(points_a, v, u, motion, intrinsics)
+            cu, cv = _predicted_px(planes[i], v, u, motion, intrinsics)
             if not (cu == cu and cv == cv):
                 continue
         n = 0
@@ -542,7 +551,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                     continue  # its mirror image through the centre must be on the surface too
                 ox, oy = float(dxi), float(dyi)
                 if warp:
-                    wu, wv = _predicted_px(points_a, y, x, motion, intrinsics)
+                    wu, wv = _predicted_px(planes[i], y, x, motion, intrinsics)
                     if not (wu == wu and wv == wv):
                         continue
                     ox, oy = wu - cu, wv - cv
@@ -584,15 +593,27 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                 s_vals[k] = _bilinear_at(I, cx + ddx[k], cy + ddy[k])
                 sm += s_vals[k]
             sm /= n
-            scale = 1.0
             if gain:
-                ss = 0.0
+                # Photometric model: the template is the sampled window times a gain that varies linearly across
+                # the window, plus an offset (least squares on [s, s x, s y, 1], offsets scaled by the half size).
+                M = np.zeros((4, 4))
+                r = np.zeros(4)
                 for k in range(n):
-                    ss += (s_vals[k] - sm) ** 2
-                scale = math.sqrt(tt / ss) if ss > 0 else 1.0
+                    f0, f1, f2 = s_vals[k], s_vals[k] * ddx[k] / half, s_vals[k] * ddy[k] / half
+                    cols = (f0, f1, f2, 1.0)
+                    for a in range(4):
+                        r[a] += cols[a] * t[k]
+                        for b in range(4):
+                            M[a, b] += cols[a] * cols[b]
+                coef = np.linalg.solve(M + 1e-9 * np.eye(4), r)
+                for k in range(n):
+                    s_vals[k] = (coef[0] + (coef[1] * ddx[k] + coef[2] * ddy[k]) / half) * s_vals[k] + coef[3]
+            else:
+                for k in range(n):
+                    s_vals[k] -= sm
             b0 = b1 = 0.0
             for k in range(n):
-                e = scale * (s_vals[k] - sm) - t[k]
+                e = s_vals[k] - t[k]
                 b0 += g0[k] * e
                 b1 += g1[k] * e
             d0 = i00 * b0 + i01 * b1

@@ -57,8 +57,8 @@ def _cubic_row(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.ndarray, starts: np.ndarray,
                         initial: np.ndarray, half: int, radius_m: float, iterations: int = 15,
                         eps: float = 0.005, min_eigenvalue: float = 1e-3, symmetric: bool = False,
-                        motion: np.ndarray | None = None, intrinsics: np.ndarray | None = None, gain: bool = False
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        motion: np.ndarray | None = None, intrinsics: np.ndarray | None = None, gain: bool = False,
+                        planes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Refine ``initial`` (M, 2) positions in ``image`` of the windows around integer ``starts`` (M, 2) of
     ``template``. Returns (positions (M, 2), ok (M,)); not ok when fewer than 12 same-surface pixels, or
     when the smaller eigenvalue of the (per-pixel averaged) normal matrix is below ``min_eigenvalue``.
@@ -72,11 +72,12 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
     within 4 % with the symmetric one; at the fastest twist (14 deg/frame) 38 % and 24 % short, the rest being
     the window's average over the curved motion profile.
 
-    ``motion`` (4x4) and ``intrinsics`` (fx, fy, cx, cy): each window pixel is compared where the predicted rigid
-    motion takes its point relative to the centre (a warped window: the twist's image motion varies across a
+    ``motion`` (4x4), ``intrinsics`` (fx, fy, cx, cy) and ``planes`` (M, 6: each window's surface, centroid and
+    unit normal): each window pixel, lifted onto its window's plane along its ray, is compared where the predicted
+    rigid motion takes it relative to the centre (a warped window: the twist's image motion varies across a
     window, and a translating one read the image motion of the synthetic forearms 1.4 % short; warped, 0.1 %).
-    ``gain``: the sampled window is scaled to the template's contrast (shading that changes as a surface turns
-    through it)."""
+    ``gain``: the sampled window is compared under a gain varying linearly across it, and an offset (shading that
+    changes as a surface turns through it)."""
     T = template.astype(np.float32)
     I = image.astype(np.float32)
     gx, gy = gradients(T)
@@ -97,9 +98,16 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
             m &= m[::-1]
         ox, oy = dx.astype(np.float64), dy.astype(np.float64)
         if motion is not None:
-            moved = points_a[ys, xs].astype(np.float64) @ motion[:3, :3].T + motion[:3, 3]
-            centre = points_a[v, u].astype(np.float64) @ motion[:3, :3].T + motion[:3, 3]
             fx, fy, cx0, cy0 = intrinsics
+            plane = planes[i]
+
+            def lifted(px: np.ndarray, py: np.ndarray) -> np.ndarray:
+                rays = np.stack([(px - cx0) / fx, (py - cy0) / fy, np.ones(np.shape(px))], axis=-1)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    depth = (plane[:3] @ plane[3:]) / (rays @ plane[3:])
+                return rays * depth[..., None] @ motion[:3, :3].T + motion[:3, 3]
+
+            moved, centre = lifted(xs.astype(np.float64), ys.astype(np.float64)), lifted(np.float64(u), np.float64(v))
             with np.errstate(invalid="ignore", divide="ignore"):
                 pu, pv = fx * moved[:, 0] / moved[:, 2] + cx0, fy * moved[:, 1] / moved[:, 2] + cy0
                 cu, cv = fx * centre[0] / centre[2] + cx0, fy * centre[1] / centre[2] + cy0
@@ -121,9 +129,13 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
         cx, cy = float(iu), float(iv)
         for _ in range(iterations):
             s = _bilinear(I, cx + ox[m], cy + oy[m])
-            s = s - s.mean()
-            scale = np.sqrt((t @ t) / (s @ s)) if gain and s @ s > 0 else 1.0
-            e = scale * s - t
+            if gain:  # a gain varying linearly across the window, and an offset
+                cols = np.stack([s, s * ox[m] / half, s * oy[m] / half, np.ones_like(s)], axis=1)
+                coef = np.linalg.solve(cols.T @ cols + 1e-9 * np.eye(4), cols.T @ t)
+                s = cols @ coef
+            else:
+                s = s - s.mean()
+            e = s - t
             d = Ainv @ (G.T @ e)
             cx -= d[0]
             cy -= d[1]

@@ -107,7 +107,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
         lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config,
-                                        pred_uv if predicted is not None else None, camera, motion)
+                                        pred_uv if predicted is not None else None, camera, motion, ca.planes[slots_a])
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -226,8 +226,8 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None,
+               start_planes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -257,9 +257,11 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
     m, k, warp = _window_warp(camera, motion, config)
+    planes_a = np.ascontiguousarray(start_planes[sel]) if start_planes is not None else np.full((len(sel), 6), np.nan)
     K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
-                refined, status, _symmetric(ff_a, config), m, k, warp, config.lk_gain)
+                refined, status, _symmetric(ff_a, config), m, k, planes_a, warp and start_planes is not None,
+                config.lk_gain)
     p1 = np.where(status[:, None], refined, end_uv[sel])
     if config.lk_back_check == "masked" and pred_uv is not None:
         # The masked tracker started where the predicted motion puts the start: it knows neither the start
@@ -310,9 +312,13 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     back = np.empty((len(ends), 2))
     ok = np.zeros(len(ends), dtype=np.bool_)
     m, k, use = warp
+    planes_b = np.full((len(ends), 6), np.nan)
+    if use:
+        a = anchor.astype(np.int64)
+        K.fit_planes(ff_b.points, ff_b.fx, a[:, 0], a[:, 1], config.hch.radius_m, config.hch.min_points, planes_b)
     K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
-                use, config.lk_gain)
+                planes_b, use, config.lk_gain)
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
     return back + (ends - anchor), ok & inside & known
 

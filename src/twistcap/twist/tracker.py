@@ -146,7 +146,7 @@ class LimbModel:
     def axis(self, marker_axis: np.ndarray, min_normals: float = 30.0) -> np.ndarray:
         """The pooled axis (camera frame), with the sign of the marker line; the marker line while too few
         normals were seen or when the normals do not describe a limb along the link."""
-        if self.frame is None or np.trace(self.scatter) <= 0:
+        if self.config.axis == "markers" or self.frame is None or np.trace(self.scatter) <= 0:
             return marker_axis
         # Noise tilts a unit normal within its tangent plane, adding about sigma^2 (I - n n^T) to the scatter; the
         # visible half of a limb has normals that vary little towards the camera, so a plain eigenvector leans
@@ -264,14 +264,15 @@ class LinkTwist:
             normals = surface_normals(ff, markers)
             marker_axis = normalize(ends[1] - ends[0])
             axis = self.limb.axis(marker_axis)
-            centre = None
+            centre, limb_normals = None, normals
             if len(markers):
                 points = ff.points[markers[:, 1], markers[:, 0]]
                 on_limb, centre = limb_surface(points, normals, axis, self.config.limb_tolerance_m,
                                                self.config.limb_radius_m)
-                if self.config.limb_filter == "on":  # keep the limb's own surface (drops the torso's normals)
+                limb_normals = normals[on_limb]  # the axis comes from the limb's own surface in any case
+                if self.config.limb_filter == "on":  # keep the limb's own surface (drops the torso's points)
                     markers, normals = markers[on_limb], normals[on_limb]
-            self.limb.add(ends, ff.time_s, normals, centre)
+            self.limb.add(ends, ff.time_s, limb_normals, centre)
             self._samples[key] = _Sample(markers, self.limb.axis(marker_axis), self.limb.centre(ends[0]))
             keep = self.keyframe.ff.index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
