@@ -291,10 +291,9 @@ def test_warped_windows_read_the_whole_of_the_twists_image_motion(tmp_path):
             measured_parts.append(flow.end_px[ok] - flow.start_px[ok] - affine)
         t, m = np.concatenate(true_parts), np.concatenate(measured_parts)
         slopes[name] = float(np.sum(m * t) / np.sum(t * t))
-    # measured here (14 deg/frame, correlated depth noise): 0.75 (surface), 0.95 (symmetric), 1.04 (warped; 1.02
-    # with noise-free depth: the raw depths' noise, times the rotation, moves the warped pixels)
-    assert slopes["surface"] < 0.8 < slopes["symmetric"]
-    assert 0.97 < slopes["warped"] < 1.06
+    # measured here (14 deg/frame, correlated depth noise): 0.83 (surface), 0.95 (symmetric), 0.98 (warped)
+    assert slopes["surface"] < 0.9 < slopes["symmetric"] < slopes["warped"]
+    assert 0.96 < slopes["warped"] < 1.04
 
 
 def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_path):

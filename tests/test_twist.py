@@ -409,3 +409,36 @@ def test_window_error_counts_a_missed_increment(tmp_path):
     assert s["windows"] == 3
     assert s["window_error_median_deg"] == pytest.approx(2.0, abs=1e-3)  # 1 and 16 miss 2 deg, 31 nothing
     assert s["rate_rmse_deg"] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_robust_rigid_kernel_matches_numpy_reference(rng):
+    """The numba RANSAC + Kabsch of the rate fit is the twin of the NumPy one (a limb's flows, a quarter of them
+    thrown off by a few millimetres)."""
+    from twistcap.twist._kernels import robust_rigid as kernel
+    from twistcap.twist.estimate import random_samples, robust_rigid
+
+    pts, _, axis_pt = limb_surface(n=200, seed=3)
+    T = rigid(axis_angle_matrix(normalize(np.array([1.0, 0.1, 0.0])), np.radians(5.0)), np.array([0.002, 0, 0]))
+    end = pts @ T[:3, :3].T + T[:3, 3] + rng.normal(0, 0.0005, pts.shape)
+    end[:50] += rng.normal(0, 0.006, (50, 3))
+    triples, probe = random_samples(len(pts), np.random.default_rng(7))
+    R0, t0, in0 = robust_rigid(pts, end, triples, probe, 0.003, 0.002, 2.5, 40)
+    R1, t1, in1 = kernel(pts, end, triples, probe, 0.003, 0.002, 2.5, 40)
+    np.testing.assert_array_equal(in0, in1)
+    np.testing.assert_allclose(R0, R1, atol=1e-12)
+    np.testing.assert_allclose(t0, t1, atol=1e-12)
+    assert in1[50:].mean() > 0.95 and in1[:50].mean() < 0.5
+
+
+def test_normal_line_vote_kernel_matches_numpy_reference(rng):
+    """The numba vote of the limb filter finds the same cell as its NumPy twin (a half cylinder's normals)."""
+    from twistcap.twist._kernels import normal_line_peak
+    from twistcap.twist.select import normal_line_peak_reference
+
+    phi = rng.uniform(-1.3, 1.3, 300)
+    P = np.stack([0.03 * np.sin(phi), -0.03 * np.cos(phi)], axis=1) + rng.normal(0, 0.001, (300, 2))
+    N = np.stack([np.sin(phi), -np.cos(phi)], axis=1)
+    radii = np.arange(0.015, 0.075 + 1e-9, 0.005)
+    got, want = normal_line_peak(P, N, radii, 0.0067), normal_line_peak_reference(P, N, radii, 0.0067)
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert np.linalg.norm(got) < 0.01  # the axis, at the origin

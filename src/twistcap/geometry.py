@@ -146,6 +146,7 @@ def swing_twist_angle(R: np.ndarray, axis: np.ndarray) -> float:
     Equal to the twist increment of the definition above when a body rotates by R between two frames
     and ``axis`` is its axis at the first frame.
     """
-    w, x, y, z = rotation_to_quaternion(R)
-    proj = x * axis[0] + y * axis[1] + z * axis[2]
-    return float(2.0 * np.arctan2(proj, w))
+    # 2 atan2(v . a, w) for the quaternion (w, v), from R directly: 4 w v is R's skew part and 4 w^2 is
+    # 1 + trace(R) (rotations below a half turn, w > 0).
+    skew = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(2.0 * np.arctan2(skew @ axis, 1.0 + R[0, 0] + R[1, 1] + R[2, 2]))

@@ -71,6 +71,13 @@ class Pipeline:
         stereo = stereo_q is not None
         self.links = [LinkTwist(link, config, camera, stereo=stereo) for link in config.twist_links] \
             if self.twist else []
+        # The links are independent: each on a thread of its own, with its own descriptor cache (the flow and
+        # fit kernels release the GIL, so two links share the cores).
+        self._pool = None
+        if len(self.links) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=len(self.links), thread_name_prefix="twistcap-link")
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame (frames must come in time order)."""
@@ -86,8 +93,23 @@ class Pipeline:
             with self.timer.stage("flow_prepare"):
                 ff = prepare_frame(frame, self.camera, self.config.flow.hch, roi, self.stereo_q)
             with self.timer.stage("flow_and_twist"):
-                estimates = tuple(lt.update(ff, obs) for lt in self.links)
+                if self._pool is None:
+                    estimates = tuple(lt.update(ff, obs) for lt in self.links)
+                else:
+                    from dataclasses import replace
+
+                    from .flow.hch import DescriptorCache
+
+                    own = [replace(ff, cache=DescriptorCache(ff.points.shape[:2], self.config.flow.hch))
+                           for _ in self.links]
+                    estimates = tuple(self._pool.map(lambda job: job[0].update(job[1], obs), zip(self.links, own)))
         return FrameResult(frame.index, frame.time_s, tuple(observations), estimates)
+
+    def close(self) -> None:
+        """Stop the links' worker threads."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     @property
     def command(self) -> str:
@@ -120,8 +142,11 @@ def process(recording: Recording, config: SessionConfig, *, twist: bool | None =
     timer = timer or StageTimer()
     pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
                         timer=timer, fps=recording.fps)
-    for frame in DecodedFrames(recording, timer):
-        yield pipeline.step(frame)
+    try:
+        for frame in DecodedFrames(recording, timer):
+            yield pipeline.step(frame)
+    finally:
+        pipeline.close()
 
 
 def config_hash(config: SessionConfig) -> str:
@@ -214,6 +239,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
         raise
     finally:
         frames.close()  # stops the reader thread
+        pipeline.close()
     return collector.finish(session, Path(out) if out is not None else None)
 
 

@@ -19,7 +19,7 @@ _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 P_RADIUS, P_RINGS, P_HB, P_HR, P_LB, P_LR, P_CB, P_CR, P_HW, P_MODE, P_MIN, P_DIST = range(12)
 
 
-@njit(cache=True, fastmath=_FAST, inline="always")
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _soft(x, lo, hi, bins, circular):
     pos = (x - lo) / (hi - lo) * bins - 0.5
     if circular:
@@ -39,7 +39,7 @@ def _soft(x, lo, hi, bins, circular):
     return i0, i1, 1.0 - w1, w1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def smallest_eigenvector(a00, a01, a02, a11, a12, a22):
     """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix (closed form, Smith 1961)."""
     q = (a00 + a11 + a22) / 3.0
@@ -82,7 +82,7 @@ def smallest_eigenvector(a00, a01, a02, a11, a12, a22):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz):
     """Centroid and camera-facing unit normal from the sums of n offsets e = q - p and their products."""
     mx, my, mz = sx / n, sy / n, sz / n
@@ -94,7 +94,7 @@ def _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz):
     return mx, my, mz, cx, cy, cz, nv
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def describe(points, colors, fx, u, v, params, desc, plane):
     """Descriptor of pixel (u, v) into ``desc`` (D,) and ``plane`` (6,); returns False when invalid.
 
@@ -193,7 +193,7 @@ def describe(points, colors, fx, u, v, params, desc, plane):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def distance(a, b, mode, total):
     """0: chi-square, 1: intersection, 2: Bhattacharyya (Hellinger form); normalised to [0, 1]."""
     s = 0.0
@@ -212,7 +212,7 @@ def distance(a, b, mode, total):
     return math.sqrt(max(0.0, 1.0 - s / total))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cached(points, colors, fx, u, v, params, slots, store, planes, ok, count):
     """Slot of pixel (u, v) in the frame's descriptor cache (computed on first use); -1 when full."""
     s = slots[v, u]
@@ -227,13 +227,13 @@ def cached(points, colors, fx, u, v, params, slots, store, planes, ok, count):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def describe_many(points, colors, fx, us, vs, params, slots, store, planes, ok, count, out):
     for i in range(len(us)):
         out[i] = cached(points, colors, fx, us[i], vs[i], params, slots, store, planes, ok, count)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _parabola(dm, d0, dp):
     den = dm - 2.0 * d0 + dp
     if den <= 1e-12:
@@ -242,7 +242,7 @@ def _parabola(dm, d0, dp):
     return min(0.5, max(-0.5, off))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def match(desc_a, pred_uv, pred_xyz, radius_px, gate_m, step, climb, refine, params, mode, total,
           points, colors, fx, slots, store, planes, ok, count, out_uv, out_d1, out_d2, out_slot):
     """For each start descriptor: best candidate in frame b around its prediction, the best distance and the
@@ -338,7 +338,7 @@ def match(desc_a, pred_uv, pred_xyz, radius_px, gate_m, step, climb, refine, par
         out_slot[i] = slots[bv, bu]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def match_back(desc_b_slots, store_b, start_uv, radius, step, params, mode, total,
                points, colors, fx, slots, store, planes, ok, count, out_uv):
     """Backward search in frame a, on a grid of ``step`` pixels centred on each start pixel, for the matched
@@ -366,7 +366,7 @@ def match_back(desc_b_slots, store_b, start_uv, radius, step, params, mode, tota
             out_uv[i, 0], out_uv[i, 1] = bu, bv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fit_planes(points, fx, us, vs, radius, min_points, out):
     """Plane (centroid, normal towards the camera) of N(p) at integer pixels: the geometry half of
     ``describe``, for end points refined below the pixel grid."""
@@ -409,7 +409,7 @@ def fit_planes(points, fx, us, vs, radius, min_points, out):
         out[i, 3], out[i, 4], out[i, 5] = nv[0], nv[1], nv[2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def depth_range(points, us, vs, half, out):
     """Largest minus smallest valid depth in the (2 half + 1)^2 window around each pixel (0 if none):
     Lucas-Kanade windows that straddle a depth edge see two motions at once."""
@@ -433,12 +433,12 @@ def pack_params(config) -> np.ndarray:
                     dtype=np.float64)
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _clamp(v, lo, hi):
     return lo if v < lo else (hi if v > hi else v)
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _bilinear_at(img, x, y):
     H, W = img.shape[0], img.shape[1]
     x, y = _clamp(x, 0.0, W - 1.001), _clamp(y, 0.0, H - 1.001)
@@ -448,7 +448,7 @@ def _bilinear_at(img, x, y):
             + img[y0 + 1, x0 + 1] * fx * fy)
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _keys(t):
     """Keys' cubic convolution kernel (a = -0.5) at |t| <= 2."""
     t = abs(t)
@@ -459,7 +459,7 @@ def _keys(t):
     return 0.0
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _cubic_row_at(img, x, y):
     """Cubic (Keys) along the row, linear across rows. Bilinear interpolation blurs by an amount that depends
     on the fractional position, so a window at a sub-pixel x sees a softer image than one on whole pixels;
@@ -475,7 +475,7 @@ def _cubic_row_at(img, x, y):
     return r0 * (1.0 - fy) + r1 * fy
 
 
-@njit(cache=True, fastmath=_FAST, inline="always")
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _same_surface(points, y, x, px, py, pz, radius):
     """Pixel (x, y) is inside the image and its point within ``radius`` (3D) of (px, py, pz)."""
     if y < 0 or y >= points.shape[0] or x < 0 or x >= points.shape[1]:
@@ -484,7 +484,7 @@ def _same_surface(points, y, x, px, py, pz, radius):
     return ex * ex + ey * ey + ez * ez <= radius * radius
 
 
-@njit(cache=True, fastmath=_FAST, inline="always")
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _predicted_px(plane, y, x, motion, k):
     """Where the point seen at pixel (x, y) on ``plane`` (centroid, unit normal) projects after the rigid ``motion``
     (4x4): (u, v), NaN if unknown."""
@@ -502,7 +502,35 @@ def _predicted_px(plane, y, x, motion, k):
     return k[0] * X / Z + k[2], k[1] * Y / Z + k[3]
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def _solve_spd4(M, r, out, L, y):
+    """Solve the symmetric positive (semi)definite 4x4 system M out = r, upper triangle of M filled (Cholesky,
+    with a tiny ridge; ``L`` (4, 4) and ``y`` (4,) are scratch): np.linalg.solve costs more than the window's
+    whole fit."""
+    for i in range(4):
+        for j in range(i + 1):
+            acc = M[j, i] if j <= i else M[i, j]
+            if i == j:
+                acc += 1e-9 * (1.0 + M[i, i])
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = math.sqrt(acc) if acc > 0 else 1e-12
+            else:
+                L[i, j] = acc / L[j, j]
+    for i in range(4):
+        acc = r[i]
+        for k in range(i):
+            acc -= L[i, k] * y[k]
+        y[i] = acc / L[i, i]
+    for i in range(3, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, 4):
+            acc -= L[k, i] * out[k]
+        out[i] = acc / L[i, i]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok,
               symmetric, motion, intrinsics, planes, warp, gain):
     """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``).
@@ -522,6 +550,12 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
     g1 = np.empty(n_max)
     ddx = np.empty(n_max)
     ddy = np.empty(n_max)
+    s_vals = np.empty(n_max)
+    M = np.zeros((4, 4))
+    r4 = np.zeros(4)
+    coef = np.zeros(4)
+    Lc = np.zeros((4, 4))
+    yc = np.zeros(4)
     for i in range(starts.shape[0]):
         ok[i] = False
         out[i, 0] = np.nan
@@ -586,7 +620,6 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         if lam_min < min_eigenvalue or det <= 0:
             continue
         i00, i01, i11 = a11 / det, -a01 / det, a00 / det
-        s_vals = np.empty(n)
         for _ in range(iterations):
             sm = 0.0
             for k in range(n):
@@ -596,16 +629,30 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
             if gain:
                 # Photometric model: the template is the sampled window times a gain that varies linearly across
                 # the window, plus an offset (least squares on [s, s x, s y, 1], offsets scaled by the half size).
-                M = np.zeros((4, 4))
-                r = np.zeros(4)
+                m00 = m01 = m02 = m03 = m11 = m12 = m13 = m22 = m23 = m33 = 0.0
+                q0 = q1 = q2 = q3 = 0.0
                 for k in range(n):
-                    f0, f1, f2 = s_vals[k], s_vals[k] * ddx[k] / half, s_vals[k] * ddy[k] / half
-                    cols = (f0, f1, f2, 1.0)
-                    for a in range(4):
-                        r[a] += cols[a] * t[k]
-                        for b in range(4):
-                            M[a, b] += cols[a] * cols[b]
-                coef = np.linalg.solve(M + 1e-9 * np.eye(4), r)
+                    c0 = s_vals[k]
+                    c1 = c0 * ddx[k] / half
+                    c2 = c0 * ddy[k] / half
+                    m00 += c0 * c0
+                    m01 += c0 * c1
+                    m02 += c0 * c2
+                    m03 += c0
+                    m11 += c1 * c1
+                    m12 += c1 * c2
+                    m13 += c1
+                    m22 += c2 * c2
+                    m23 += c2
+                    q0 += c0 * t[k]
+                    q1 += c1 * t[k]
+                    q2 += c2 * t[k]
+                    q3 += t[k]
+                M[0, 0], M[0, 1], M[0, 2], M[0, 3] = m00, m01, m02, m03
+                M[1, 1], M[1, 2], M[1, 3] = m11, m12, m13
+                M[2, 2], M[2, 3], M[3, 3] = m22, m23, float(n)
+                r4[0], r4[1], r4[2], r4[3] = q0, q1, q2, q3
+                _solve_spd4(M, r4, coef, Lc, yc)
                 for k in range(n):
                     s_vals[k] = (coef[0] + (coef[1] * ddx[k] + coef[2] * ddy[k]) / half) * s_vals[k] + coef[3]
             else:
@@ -627,7 +674,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         ok[i] = True
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, ok, var):
     """Sub-pixel disparity at (us, vs) by Lucas-Kanade along the row with a slanted window (the disparity
     varies over it as d + a dx + b dy, a surface plane), so that a window wide enough to average image noise
@@ -729,3 +776,39 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
             out[i] = d
             ok[i] = True
             var[i] = ee / max(n - 4, 1) * c00 / det  # residual variance x (J^T J)^-1 [d, d]
+
+
+@njit(cache=True, nogil=True)
+def neighbour_median_residuals(points, vectors, k, out):
+    """For each of the (N, 3) ``points``: the distance of its (N, 2) ``vector`` from the median (per component)
+    of the vectors of its ``k`` nearest other points (brute force with a running top-k: a link has a few hundred
+    flows)."""
+    n = points.shape[0]
+    best_d = np.empty(k)
+    best_j = np.empty(k, dtype=np.int64)
+    comp = np.empty(k)
+    for i in range(n):
+        best_d[:] = np.inf
+        best_j[:] = -1
+        for j in range(n):
+            if j == i:
+                continue
+            e0, e1, e2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+            d = e0 * e0 + e1 * e1 + e2 * e2
+            if d < best_d[k - 1]:
+                m = k - 1
+                while m > 0 and best_d[m - 1] > d:  # insertion into the sorted top-k
+                    best_d[m] = best_d[m - 1]
+                    best_j[m] = best_j[m - 1]
+                    m -= 1
+                best_d[m] = d
+                best_j[m] = j
+        r = 0.0
+        for c in range(2):
+            for m in range(k):
+                comp[m] = vectors[best_j[m], c]
+            comp.sort()
+            med = comp[k // 2] if k % 2 else 0.5 * (comp[k // 2 - 1] + comp[k // 2])
+            e = vectors[i, c] - med
+            r += e * e
+        out[i] = np.sqrt(r)

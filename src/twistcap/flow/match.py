@@ -178,15 +178,13 @@ def coherent(start: np.ndarray, motion_px: np.ndarray, valid: np.ndarray, tolera
     so that neighbours lie on the same surface): within ``tolerance_px``, or three robust standard deviations
     of all such residuals if that is larger. Surfaces move smoothly; a histogram match that landed on a
     look-alike patch does not."""
-    from scipy.spatial import cKDTree
-
     out = valid.copy()
     idx = np.nonzero(valid)[0]
     if len(idx) <= k:
         return out
-    _, nn = cKDTree(start[idx]).query(start[idx], k=k + 1)
-    vec = motion_px[idx]
-    residual = np.linalg.norm(vec - np.median(vec[nn[:, 1:]], axis=1), axis=1)
+    vec = np.ascontiguousarray(motion_px[idx], dtype=np.float64)
+    residual = np.empty(len(idx))
+    K.neighbour_median_residuals(np.ascontiguousarray(start[idx], dtype=np.float64), vec, k, residual)
     limit = max(tolerance_px, 3.0 * 1.4826 * float(np.median(residual)))
     out[idx] = residual <= limit
     return out
@@ -259,7 +257,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     m, k, warp = _window_warp(camera, motion, config)
     planes_a = np.ascontiguousarray(start_planes[sel]) if start_planes is not None else np.full((len(sel), 6), np.nan)
     K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
-                np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue,
+                np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue,
                 refined, status, _symmetric(ff_a, config), m, k, planes_a, warp and start_planes is not None,
                 config.lk_gain)
     p1 = np.where(status[:, None], refined, end_uv[sel])
@@ -317,7 +315,7 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
         a = anchor.astype(np.int64)
         K.fit_planes(ff_b.points, ff_b.fx, a[:, 0], a[:, 1], config.hch.radius_m, config.hch.min_points, planes_b)
     K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
-                config.hch.radius_m, 12, 0.01, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
+                config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
                 planes_b, use, config.lk_gain)
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
     return back + (ends - anchor), ok & inside & known

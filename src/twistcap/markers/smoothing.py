@@ -55,12 +55,19 @@ class DepthFilter:
         self.x: np.ndarray | None = None  # (K, 2) distance and its rate per frame, for each process noise
         self.P: np.ndarray | None = None
         self.score = np.zeros(len(PROCESS_NOISES))  # running log-likelihood of each model
-        self.recent: deque = deque(maxlen=self.memory)
+        self.recent = np.empty(self.memory)  # ring buffer of the last measurements ...
+        self.seen = 0  # ... of which this many are filled
+        self.second: deque = deque(maxlen=self.memory)  # |second differences| of consecutive measurements
 
     def update(self, z: float, dt: float = 1.0) -> float:
         """Filter a new measured distance ``z`` (metres) ``dt`` frames after the previous one; the estimate."""
-        self.recent.append(z)
-        r = measurement_variance(np.asarray(self.recent))
+        if self.seen >= 2:
+            a, b = self.recent[(self.seen - 2) % self.memory], self.recent[(self.seen - 1) % self.memory]
+            self.second.append(abs(z - 2.0 * b + a))
+        self.recent[self.seen % self.memory] = z
+        self.seen += 1
+        r = MIN_SIGMA_M ** 2 if len(self.second) < 3 else \
+            max((1.4826 * float(np.median(self.second))) ** 2 / 6.0, MIN_SIGMA_M ** 2)
         if self.x is None:
             self.x = np.tile([z, 0.0], (len(PROCESS_NOISES), 1))
             self.P = np.tile(np.diag([r, 1e-4]), (len(PROCESS_NOISES), 1, 1))

@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, r, Jtg, gtr, gg, axis, centre, xi,
                      gamma):
     """Fill, for every flow, r (N, 4), Jtg (N, 7), gtr (N,), gg (N,) and, if ``assemble``, H (7, 7) and rhs (7,)
@@ -82,7 +82,7 @@ def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, 
                 H[k, m] += J[1, k] * J[1, m] + J[2, k] * J[2, m] + J[3, k] * J[3, m] - Jtg[i, k] * Jtg[i, m] / ggi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _segment_distance2(x0, x1, x2, a, b):
     ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     s = ((x0 - a[0]) * ab0 + (x1 - a[1]) * ab1 + (x2 - a[2]) * ab2) / (ab0 * ab0 + ab1 * ab1 + ab2 * ab2)
@@ -91,7 +91,7 @@ def _segment_distance2(x0, x1, x2, a, b):
     return e0 * e0 + e1 * e1 + e2 * e2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def region_mask(points, u0, u1, v0, v1, a, b, L, limits, others, out):
     """Set ``out[v, u]`` for the pixels of the box whose point passes the link's selection tests (the twin of
     :func:`twistcap.twist.select.link_region_reference`; ``limits``: sphere radius, axis distance, max behind,
@@ -132,3 +132,133 @@ def region_mask(points, u0, u1, v0, v1, a, b, L, limits, others, out):
                     break
             if not nearer:
                 out[v, u] = True
+
+
+@njit(cache=True, nogil=True)
+def _kabsch(P, Q, mask):
+    """Rigid (R, t) minimising sum |R p + t - q|^2 over the rows where ``mask`` (Kabsch)."""
+    pc = np.zeros(3)
+    qc = np.zeros(3)
+    m = 0
+    for i in range(P.shape[0]):
+        if mask[i]:
+            for k in range(3):
+                pc[k] += P[i, k]
+                qc[k] += Q[i, k]
+            m += 1
+    pc /= max(m, 1)
+    qc /= max(m, 1)
+    H = np.zeros((3, 3))
+    for i in range(P.shape[0]):
+        if mask[i]:
+            for a in range(3):
+                for b in range(3):
+                    H[a, b] += (P[i, a] - pc[a]) * (Q[i, b] - qc[b])
+    U, _, Vt = np.linalg.svd(H)
+    R = Vt.T @ U.T
+    if np.linalg.det(R) < 0:
+        D = np.eye(3)
+        D[2, 2] = -1.0
+        R = Vt.T @ D @ U.T
+    return R, qc - R @ pc
+
+
+@njit(cache=True, nogil=True)
+def _residuals(P, Q, R, t, out):
+    for i in range(P.shape[0]):
+        s = 0.0
+        for a in range(3):
+            e = R[a, 0] * P[i, 0] + R[a, 1] * P[i, 1] + R[a, 2] * P[i, 2] + t[a] - Q[i, a]
+            s += e * e
+        out[i] = np.sqrt(s)
+
+
+@njit(cache=True, nogil=True)
+def robust_rigid(start, end, triples, probe, threshold, inlier_m, inlier_sigma, min_flows):
+    """Twin of :func:`twistcap.twist.estimate.robust_rigid`: RANSAC over the given triples, then Kabsch on
+    re-selected inliers. Returns (R, t, inliers)."""
+    n = start.shape[0]
+    best_count = -1
+    best_R = np.eye(3)
+    best_t = np.zeros(3)
+    sel = np.zeros(n, dtype=np.bool_)
+    for h in range(triples.shape[0]):
+        sel[:] = False
+        for k in range(3):
+            sel[triples[h, k]] = True
+        # A triple with a repeated flow has fewer than three points: Kabsch on what is there, as the twin does.
+        P3 = np.empty((3, 3))
+        Q3 = np.empty((3, 3))
+        for k in range(3):
+            for a in range(3):
+                P3[k, a] = start[triples[h, k], a]
+                Q3[k, a] = end[triples[h, k], a]
+        R, t = _kabsch(P3, Q3, np.ones(3, dtype=np.bool_))
+        count = 0
+        for j in range(probe.shape[0]):
+            i = probe[j]
+            s = 0.0
+            for a in range(3):
+                e = R[a, 0] * start[i, 0] + R[a, 1] * start[i, 1] + R[a, 2] * start[i, 2] + t[a] - end[i, a]
+                s += e * e
+            if np.sqrt(s) <= threshold:
+                count += 1
+        if count > best_count:
+            best_count, best_R, best_t = count, R, t
+    resid = np.empty(n)
+    _residuals(start, end, best_R, best_t, resid)
+    inliers = resid <= threshold
+    if inliers.sum() < min_flows:
+        inliers[:] = True
+    for _ in range(3):
+        R, t = _kabsch(start, end, inliers)
+        _residuals(start, end, R, t, resid)
+        scale = 1.4826 * np.median(resid[inliers])
+        new = resid <= max(inlier_m, inlier_sigma * scale)
+        if new.sum() < min_flows:
+            break
+        same = True
+        for i in range(n):
+            if new[i] != inliers[i]:
+                same = False
+                break
+        if same:
+            break
+        inliers = new
+    R, t = _kabsch(start, end, inliers)
+    return R, t, inliers
+
+
+@njit(cache=True, nogil=True)
+def normal_line_peak(P, N, radii, cell):
+    """The best-supported point where the 2-D normal lines of ``P`` (N, 2) along unit ``N`` (N, 2) meet: each point
+    votes at P - r N for every radius in ``radii``, into square cells of ``cell``; the 3x3 block of cells with the
+    most votes wins. Returns its centre (2,). Twin of the vote in :func:`twistcap.twist.select.limb_surface`."""
+    n, m = P.shape[0], radii.shape[0]
+    lo0 = lo1 = np.inf
+    hi0 = hi1 = -np.inf
+    for i in range(n):
+        for k in range(m):
+            x, y = P[i, 0] - radii[k] * N[i, 0], P[i, 1] - radii[k] * N[i, 1]
+            lo0, lo1, hi0, hi1 = min(lo0, x), min(lo1, y), max(hi0, x), max(hi1, y)
+    s0 = int(np.floor((hi0 - lo0) / cell)) + 1
+    s1 = int(np.floor((hi1 - lo1) / cell)) + 1
+    grid = np.zeros((s0, s1))
+    for i in range(n):
+        for k in range(m):
+            a = int(np.floor((P[i, 0] - radii[k] * N[i, 0] - lo0) / cell))
+            b = int(np.floor((P[i, 1] - radii[k] * N[i, 1] - lo1) / cell))
+            grid[a, b] += 1.0
+    best, ba, bb = -1.0, 0, 0
+    for a in range(s0):
+        for b in range(s1):
+            acc = 0.0
+            for da in range(-1, 2):
+                for db in range(-1, 2):
+                    if 0 <= a + da < s0 and 0 <= b + db < s1:
+                        acc += grid[a + da, b + db]
+            if acc > best:
+                best, ba, bb = acc, a, b
+    out = np.empty(2)
+    out[0], out[1] = lo0 + (ba + 0.5) * cell, lo1 + (bb + 0.5) * cell
+    return out

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..geometry import axis_angle_matrix, swing_twist_angle
 from ._kernels import normal_equations as normal_equations_kernel
+from ._kernels import robust_rigid as robust_rigid_kernel
 
 
 @dataclass(frozen=True)
@@ -72,17 +73,36 @@ def kabsch_batch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, qc - np.einsum("bij,bj->bi", R, pc)
 
 
-def ransac_inliers(start: np.ndarray, end: np.ndarray, threshold: float, iterations: int, rng,
-                   score_points: int = 120) -> np.ndarray:
-    """Inliers of the best rigid motion among ``iterations`` fits to random triples of flows (hypotheses are
-    scored on a random subset of ``score_points`` flows, the winner on all)."""
+def random_samples(n: int, rng, hypotheses: int = 32, score_points: int = 120) -> tuple[np.ndarray, np.ndarray]:
+    """RANSAC's random draws for ``n`` flows: ``hypotheses`` triples (H, 3) and the flows (P,) that score them."""
+    return rng.integers(0, n, (hypotheses, 3)), rng.choice(n, min(n, score_points), replace=False)
+
+
+def robust_rigid(start: np.ndarray, end: np.ndarray, triples: np.ndarray, probe: np.ndarray, threshold: float,
+                 inlier_m: float, inlier_sigma: float, min_flows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """NumPy reference of the robust rigid fit (``_kernels.robust_rigid`` is its numba twin): the best of the
+    rigid motions of the ``triples`` (scored on the ``probe`` flows within ``threshold``), then Kabsch on its
+    inliers and re-selected inliers (residuals within ``inlier_m`` or ``inlier_sigma`` robust standard
+    deviations), three times at most. Returns (R, t, inliers)."""
     n = len(start)
-    idx = rng.integers(0, n, (iterations, 3))
-    R, t = kabsch_batch(start[idx], end[idx])
-    probe = rng.choice(n, min(n, score_points), replace=False)
+    R, t = kabsch_batch(start[triples], end[triples])
     pred = np.einsum("bij,nj->bni", R, start[probe]) + t[:, None, :]
     best = int(np.argmax((np.linalg.norm(pred - end[probe][None], axis=2) <= threshold).sum(axis=1)))
-    return np.linalg.norm(start @ R[best].T + t[best] - end, axis=1) <= threshold
+    inliers = np.linalg.norm(start @ R[best].T + t[best] - end, axis=1) <= threshold
+    if inliers.sum() < min_flows:
+        inliers = np.ones(n, dtype=bool)
+    for _ in range(3):  # fit, keep the inliers, refit
+        R, t = kabsch(start[inliers], end[inliers])
+        resid = np.linalg.norm(start @ R.T + t - end, axis=1)
+        scale = 1.4826 * float(np.median(resid[inliers]))
+        new = resid <= max(inlier_m, inlier_sigma * scale)
+        if new.sum() < min_flows:
+            break
+        if np.array_equal(new, inliers):
+            break
+        inliers = new
+    R, t = kabsch(start[inliers], end[inliers])
+    return R, t, inliers
 
 
 def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None, *,
@@ -102,20 +122,11 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     if n < config.min_flows:
         return _NO_FIT
     rng = np.random.default_rng(0) if rng is None else rng
-    inliers = ransac_inliers(start, end, 1.5 * config.inlier_m, 32, rng)
-    if inliers.sum() < config.min_flows:
-        inliers = np.ones(n, dtype=bool)
-    for _ in range(3):  # fit, keep the inliers, refit
-        R, t = kabsch(start[inliers], end[inliers])
-        resid = np.linalg.norm(start @ R.T + t - end, axis=1)
-        scale = 1.4826 * float(np.median(resid[inliers]))
-        new = resid <= max(config.inlier_m, config.inlier_sigma * scale)
-        if new.sum() < config.min_flows:
-            break
-        if np.array_equal(new, inliers):
-            break
-        inliers = new
-    R, t = kabsch(start[inliers], end[inliers])
+    triples, probe = random_samples(n, rng)
+    start = np.ascontiguousarray(start, dtype=np.float64)
+    end = np.ascontiguousarray(end, dtype=np.float64)
+    R, t, inliers = robust_rigid_kernel(start, end, triples, probe, 1.5 * config.inlier_m, config.inlier_m,
+                                        config.inlier_sigma, config.min_flows)
     slope = slope_err = mean_fraction = float("nan")
     if config.fit_space == "joint":
         R, t, inliers, stderr, slope, slope_err, mean_fraction = refine_joint(

@@ -8,11 +8,10 @@ their normals pass through a common axis), which drops the torso beside or behin
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import uniform_filter
 
 from ..calib.camera import project
 from ..geometry import normalize
-from ._kernels import region_mask
+from ._kernels import normal_line_peak, region_mask
 from .link import link_frame
 from ..types import CameraModel
 
@@ -161,13 +160,8 @@ def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tole
     along = float(np.median(np.asarray(points, dtype=np.float64)[ok] @ axis))
     P, N = P[ok], N[ok] / length[ok, None]
     radii = np.arange(radius_range[0], radius_range[1] + 1e-9, 0.5 * tolerance_m)
-    votes = (P[:, None, :] - radii[None, :, None] * N[:, None, :]).reshape(-1, 2)
     cell = (2.0 / 3.0) * tolerance_m  # a 3x3 box of cells spans two tolerances
-    ij = np.floor((votes - votes.min(axis=0)) / cell).astype(np.int64)
-    shape = tuple(ij.max(axis=0) + 1)
-    grid = np.bincount(np.ravel_multi_index(ij.T, shape), minlength=shape[0] * shape[1]).reshape(shape)
-    peak = np.unravel_index(np.argmax(uniform_filter(grid.astype(np.float64), size=3, mode="constant")), shape)
-    centre = votes.min(axis=0) + (np.array(peak) + 0.5) * cell
+    centre = normal_line_peak(np.ascontiguousarray(P), np.ascontiguousarray(N), radii, cell)
 
     def supporters(c: np.ndarray) -> np.ndarray:
         d = c - P
@@ -188,3 +182,16 @@ def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tole
         return ok, unknown
     keep[np.nonzero(ok)[0][on]] = True
     return keep, basis @ centre + along * axis
+
+
+def normal_line_peak_reference(P: np.ndarray, N: np.ndarray, radii: np.ndarray, cell: float) -> np.ndarray:
+    """NumPy twin of ``_kernels.normal_line_peak``: the centre of the 3x3 block of cells with the most votes
+    P - r N (the limb's axis in the cross-section plane, :func:`limb_surface`)."""
+    from scipy.ndimage import uniform_filter
+
+    votes = (P[:, None, :] - radii[None, :, None] * N[:, None, :]).reshape(-1, 2)
+    ij = np.floor((votes - votes.min(axis=0)) / cell).astype(np.int64)
+    shape = tuple(ij.max(axis=0) + 1)
+    grid = np.bincount(np.ravel_multi_index(ij.T, shape), minlength=shape[0] * shape[1]).reshape(shape)
+    peak = np.unravel_index(np.argmax(uniform_filter(grid.astype(np.float64), size=3, mode="constant")), shape)
+    return votes.min(axis=0) + (np.array(peak) + 0.5) * cell

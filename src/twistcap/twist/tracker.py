@@ -113,6 +113,7 @@ class LimbModel:
         self.scatter = np.zeros((3, 3))
         self.noise_shape = np.zeros((3, 3))  # sum of (I - n n^T): where noise spreads the normals (in F)
         self.offset_sum, self.offset_weight = np.zeros(3), 0.0  # the axis point from the `from` marker, in F
+        self._axis_f: np.ndarray | None = None  # the pooled axis in F, solved when first asked for after an add
 
     def _decay(self, time_s: float, memory_s: float) -> float:
         if self.time is None or memory_s <= 0:
@@ -142,12 +143,27 @@ class LimbModel:
             self.offset_sum += (centre - ends[0]) @ self.frame
             self.offset_weight += 1.0
         self.time = time_s
+        self._axis_f = None
 
     def axis(self, marker_axis: np.ndarray, min_normals: float = 30.0) -> np.ndarray:
         """The pooled axis (camera frame), with the sign of the marker line; the marker line while too few
         normals were seen or when the normals do not describe a limb along the link."""
-        if self.config.axis == "markers" or self.frame is None or np.trace(self.scatter) <= 0:
+        if self.config.axis == "markers" or self.frame is None:
             return marker_axis
+        if self._axis_f is None:
+            self._axis_f = self._pooled_axis(min_normals)
+        if not np.isfinite(self._axis_f).all():
+            return marker_axis
+        axis = normalize(self.frame @ self._axis_f)
+        if abs(axis @ marker_axis) < math.cos(math.radians(20.0)):
+            return marker_axis
+        return axis * np.sign(axis @ marker_axis)
+
+    def _pooled_axis(self, min_normals: float) -> np.ndarray:
+        """The axis in F (NaN when the normals give none), solved once per frame."""
+        nan = np.full(3, np.nan)
+        if np.trace(self.scatter) <= 0 or np.linalg.eigvalsh(self.scatter)[1] < 0.02 * min_normals:
+            return nan  # too few normals, or spread one way only
         # Noise tilts a unit normal within its tangent plane, adding about sigma^2 (I - n n^T) to the scatter; the
         # visible half of a limb has normals that vary little towards the camera, so a plain eigenvector leans
         # there (3 deg median at 1.2 m with correlated noise). The smallest generalised eigenvector of (scatter,
@@ -155,15 +171,9 @@ class LimbModel:
         from scipy.linalg import eigh
 
         try:
-            values, vectors = eigh(self.scatter, self.noise_shape)
+            return eigh(self.scatter, self.noise_shape)[1][:, 0]
         except np.linalg.LinAlgError:
-            return marker_axis
-        if np.linalg.eigvalsh(self.scatter)[1] < 0.02 * min_normals:  # normals spread one way only: no axis
-            return marker_axis
-        axis = normalize(self.frame @ vectors[:, 0])
-        if abs(axis @ marker_axis) < math.cos(math.radians(20.0)):
-            return marker_axis
-        return axis * np.sign(axis @ marker_axis)
+            return nan
 
     def centre(self, from_pt: np.ndarray) -> np.ndarray:
         """A point on the axis (camera frame), NaN while none was found."""
