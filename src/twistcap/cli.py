@@ -226,27 +226,107 @@ def cmd_demo(args) -> int:
 
 
 def cmd_batch(args) -> int:
-    """Run every recording into OUT/<recording name>/; one failure does not stop the others."""
+    """Every recording into OUT/<recording name>/ (on Dask when installed); one failure does not stop the others."""
+    from tqdm import tqdm
+
+    from .batch import run_batch
     from .config import load_session_config
-    from .io.recording import open_recording
-    from .pipeline import run
 
     config = load_session_config(args.config, **{"twist.method": args.twist_method})
-    failures = 0
-    print(f"{'recording':<32} {'frames':>7} {'frames/s':>9}  result")
-    for path in args.recordings:
-        try:
-            recording = open_recording(path, camera=args.camera, stereo=config.stereo)
-            session = run(recording, config, args.out / path.name).session
-            print(f"{path.name:<32} {session['frames_processed']:>7} {session['timing']['frames_per_second']:>9}  "
-                  f"{args.out / path.name}/")
-        except TwistcapError as exc:
-            failures += 1
-            print(f"{path.name:<32} {'-':>7} {'-':>9}  failed: {exc}")
-    if failures:
-        sys.stderr.write(f"twistcap: error: {failures} of {len(args.recordings)} recordings failed\n")
+    bar = None
+    counts = {"done": 0, "failed": 0, "skipped": 0}
+
+    def started(todo: int, skipped: int, dashboard: str | None) -> None:
+        nonlocal bar
+        counts["skipped"] = skipped
+        where = f"; Dask dashboard: {dashboard}" if dashboard else ""
+        print(f"{todo} recordings to run, {skipped} already complete for this configuration{where}", file=sys.stderr)
+        bar = tqdm(total=todo, desc="recordings", unit="rec", file=sys.stderr, disable=None)
+
+    def finished(outcome) -> None:
+        counts[outcome.status] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(done=counts["done"], failed=counts["failed"],
+                            running=max(0, bar.total - bar.n))
+        if outcome.status == "failed":
+            (bar.write if bar is not None else print)(f"{outcome.name}: failed: {outcome.error}")
+
+    with _stop_batch():
+        report = run_batch(args.recordings, config, args.out, workers=args.workers, scheduler=args.scheduler,
+                           in_process=args.in_process, force=args.force, camera=args.camera, on_start=started,
+                           on_outcome=finished)
+    if bar is not None:
+        bar.close()
+    print(f"{report.count('done')} run, {report.count('skipped')} skipped (complete), {report.count('failed')} "
+          f"failed in {report.seconds:.1f} s; per recording: {report.csv_path}")
+    if report.failed:
+        sys.stderr.write(f"twistcap: error: {len(report.failed)} of {len(report.outcomes)} recordings failed "
+                         f"(see {report.csv_path})\n")
         return EXIT_INPUT
     return 0
+
+
+class _stop_batch:
+    """SIGTERM ends a batch like Ctrl-C: the finished recordings stay, batch.csv lists them."""
+
+    def __enter__(self):
+        import signal
+
+        def interrupt(signum, frame):
+            raise KeyboardInterrupt
+
+        try:
+            self._old = signal.signal(signal.SIGTERM, interrupt)
+        except ValueError:  # not the main thread
+            self._old = None
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+        return False
+
+
+def cmd_live(args) -> int:
+    """Capture from a camera or a replayed recording in real time."""
+    from ._stop import stop_on_signals
+    from .config import load_session_config
+    from .live import capture, open_source
+
+    config = load_session_config(args.config)
+    if args.record is not None and args.record.exists():
+        raise InputError(f"{args.record}: exists already (not overwritten)")
+    if args.out.exists() and (args.out / "session.json").exists():
+        raise InputError(f"{args.out}: holds a finished session already (not overwritten)")
+    width, height = _size(args.size)
+    source = open_source(args.source, stereo_calib=args.stereo_calib, side_by_side=args.side_by_side, width=width,
+                         height=height, fps=args.fps, record=args.record if args.source.startswith("realsense")
+                         else None, stereo_config=config.stereo, speed=args.speed)
+    print(f"capturing from {args.source} ({source.camera.width}x{source.camera.height} at {source.fps:g} fps); "
+          f"Ctrl-C stops", file=sys.stderr)
+    with stop_on_signals() as stop:
+        result = capture(source, config, args.out, duration_s=args.duration, record=args.record,
+                         stereo_yaml=args.stereo_calib, preview=args.preview, stop=stop)
+    live = result.session["live"]
+    lat = live["latency_ms"]
+    print(f"{live['ended']}: {live['frames_captured']} frames captured, {live['frames_processed']} processed, "
+          f"{live['frames_dropped']} dropped ({100 * live['dropped_fraction']:.1f} %), {live['achieved_fps']} frames/s, "
+          f"latency median {lat.get('median', float('nan'))} ms; results in {args.out}/"
+          + (f"; recording in {result.recording}" if result.recording else ""))
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    if w <= 0 or h <= 0:
+        raise InputError(f"--size {text!r}: width and height must be positive")
+    return w, h
 
 
 def cmd_export(args) -> int:
@@ -340,14 +420,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=Path, required=True, help="the synthetic recording (with its truth/ folder)")
     p.set_defaults(func=cmd_eval)
 
-    p = _command(sub, "batch", "Run (or, without twist links, track) many recordings with one configuration.",
-                 "twistcap batch session1 session2 session3 --config markers.toml --out results")
-    p.add_argument("recordings", type=Path, nargs="+")
+    p = _command(sub, "batch", "Run (or, without twist links, track) many recordings with one configuration, on a "
+                               "Dask cluster (local by default); resumable.",
+                 "twistcap batch 'study/*/' --config markers.toml --out results --workers 2")
+    p.add_argument("recordings", nargs="+",
+                   help="recording folders, quoted globs, or a text file of paths (one per line; @list.txt)")
     p.add_argument("--config", type=Path, required=True)
-    p.add_argument("--out", type=Path, required=True, help="one sub-folder per recording is written here")
+    p.add_argument("--out", type=Path, required=True, help="one sub-folder per recording is written here, and batch.csv")
     p.add_argument("--camera", choices=["tum-fr1", "tum-fr2", "tum-fr3"], help="TUM intrinsics preset")
     p.add_argument("--twist-method", choices=["fit", "vote"])
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster (default 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--in-process", action="store_true", help="no Dask: one recording after another in this process")
+    p.add_argument("--force", action="store_true", help="run every recording, even those already complete")
     p.set_defaults(func=cmd_batch)
+
+    p = _command(sub, "live", "Capture in real time from a RealSense, OpenCV stereo cameras or a replayed "
+                              "recording; rows are written as frames are processed.",
+                 "twistcap live realsense --config markers.toml --out session1 --duration 60 --record s1.db3")
+    p.add_argument("source", help="realsense[:SERIAL], opencv:I,J (or opencv:I --side-by-side), or replay:PATH")
+    p.add_argument("--config", type=Path, required=True, help="marker and link configuration (TOML)")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--record", type=Path, help="also record what is captured (RealSense: a .db3 file of rs.recorder; "
+                                              "otherwise a recording folder)")
+    p.add_argument("--preview", action="store_true", help="show the frames with the results drawn (needs a display)")
+    p.add_argument("--stereo-calib", type=Path, help="OpenCV stereo cameras: stereo.yaml from calibrate-stereo")
+    p.add_argument("--side-by-side", action="store_true", help="one OpenCV device delivering both views in one image")
+    p.add_argument("--size", default="640x480", help="RealSense stream size WIDTHxHEIGHT (default 640x480)")
+    p.add_argument("--fps", type=int, default=30, help="RealSense frame rate (default 30)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay: speed relative to real time (default 1)")
+    p.set_defaults(func=cmd_live)
 
     p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, or the arms as a BVH "
                                 "skeleton turned by the measured twist, or an OpenSim .mot of elbow flexion and pronation/"

@@ -109,6 +109,7 @@ class MarkerObservation:
     n_px: int
     state: str  # "tracked" or "lost"
     measured: np.ndarray | None = None  # (3,) this frame's own measurement (None: same as position)
+    window: tuple[int, int, int, int] | None = None  # (u0, u1, v0, v1) searched in this frame, end-exclusive
 
     @property
     def tracked(self) -> bool:

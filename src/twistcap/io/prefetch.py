@@ -47,6 +47,7 @@ def prefetch(frames: Iterator[Frame], depth: int = 3) -> Iterator[Frame]:
             yield item
     finally:
         stop.set()
+        thread.join(timeout=5)  # never leave a decoder running into interpreter shutdown
 
 
 class DecodedFrames:

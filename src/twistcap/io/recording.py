@@ -163,7 +163,8 @@ def open_recording(path: str | os.PathLike, *, camera: str | None = None, strict
     ----------
     path
         A twistcap folder (``camera.json``, ``color/``, ``depth/``), a TUM RGB-D folder (``rgb.txt``,
-        ``depth.txt``) or a stereo folder (``left/``, ``right/``, ``stereo.yaml``).
+        ``depth.txt``), a stereo folder (``left/``, ``right/``, ``stereo.yaml``) or a RealSense file that
+        ``rs.recorder`` wrote (``.bag``, ``.db3``; needs ``pyrealsense2``).
     camera
         TUM only: intrinsics preset (``tum-fr1``, ``tum-fr2``, ``tum-fr3``) used when the folder has
         no ``camera.json``.
@@ -178,7 +179,11 @@ def open_recording(path: str | os.PathLike, *, camera: str | None = None, strict
     if not path.exists():
         raise InputError(f"{path}: recording not found")
     if not path.is_dir():
-        raise InputError(f"{path}: a recording is a folder, this is a file")
+        if path.suffix.lower() in (".bag", ".db3"):
+            from .realsense import RealSenseRecording
+
+            return RealSenseRecording(path)
+        raise InputError(f"{path}: a recording is a folder (or a RealSense .bag / .db3 file), this is a file")
     if (path / "rgb.txt").exists() or (path / "depth.txt").exists():
         from .tum import TumRecording
 

@@ -18,6 +18,37 @@ from .numbered import check_gaps, list_numbered, match_numbered
 from .recording import Recording, read_json
 
 
+class StereoFrameBuilder:
+    """A raw stereo pair -> (rectified left, point map, rectified right): what a stereo recording and a live
+    stereo camera share."""
+
+    def __init__(self, calib, config=None) -> None:
+        from ..config import StereoConfig
+
+        self.config = config or StereoConfig()
+        self.rectifier = Rectifier.from_calibration(calib, alpha=self.config.alpha)
+        self.matcher = make_matcher(self.config)
+        self.camera = self.rectifier.camera
+        self.q = self.rectifier.calib.Q
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) the calibration was made at."""
+        return self.rectifier.calib.image_size
+
+    def build(self, left: np.ndarray, right: np.ndarray, source: str = "stereo pair") -> tuple:
+        w, h = self.image_size
+        for side, img in (("left", left), ("right", right)):
+            if img.shape[:2] != (h, w):
+                raise InputError(f"{source}: {side} image is {img.shape[1]}x{img.shape[0]}, the stereo calibration "
+                                 f"is for {w}x{h}")
+        left_r, right_r = self.rectifier.rectify(left, right)
+        gl = cv2.cvtColor(left_r, cv2.COLOR_RGB2GRAY)
+        gr = cv2.cvtColor(right_r, cv2.COLOR_RGB2GRAY)
+        points = disparity_to_points(disparity(self.matcher, gl, gr), self.q)
+        return np.ascontiguousarray(left_r), points, np.ascontiguousarray(right_r)
+
+
 class StereoRecording(Recording):
     kind = "stereo"
 
@@ -26,8 +57,8 @@ class StereoRecording(Recording):
 
         path = Path(path)
         self.config = config or StereoConfig()
-        calib = read_stereo_yaml(path / "stereo.yaml")
-        self.rectifier = Rectifier.from_calibration(calib, alpha=self.config.alpha)
+        self.builder = StereoFrameBuilder(read_stereo_yaml(path / "stereo.yaml"), self.config)
+        self.rectifier = self.builder.rectifier
         fps = 30.0
         if (path / "camera.json").exists():
             data = read_json(path / "camera.json", "camera.json")
@@ -44,7 +75,6 @@ class StereoRecording(Recording):
         check_gaps(numbers, path / "left", strict=strict)
         self._lefts = [lefts[n] for n in numbers]
         self._rights = [rights[n] for n in numbers]
-        self.matcher = make_matcher(self.config)
         n = np.asarray(numbers)
         super().__init__(path, self.rectifier.camera, float(fps), n, n / float(fps))
         self.stereo_q = self.rectifier.calib.Q
@@ -57,12 +87,8 @@ class StereoRecording(Recording):
     def _load(self, position: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         fl, fr = self._lefts[position], self._rights[position]
         left, right = read_color(fl), read_color(fr)
-        w, h = self.rectifier.calib.image_size
+        w, h = self.builder.image_size
         for f, img in ((fl, left), (fr, right)):
             if img.shape[:2] != (h, w):
                 raise InputError(f"{f}: image is {img.shape[1]}x{img.shape[0]}, stereo.yaml says {w}x{h}")
-        left_r, right_r = self.rectifier.rectify(left, right)
-        gl = cv2.cvtColor(left_r, cv2.COLOR_RGB2GRAY)
-        gr = cv2.cvtColor(right_r, cv2.COLOR_RGB2GRAY)
-        points = disparity_to_points(disparity(self.matcher, gl, gr), self.rectifier.calib.Q)
-        return np.ascontiguousarray(left_r), points, np.ascontiguousarray(right_r)
+        return self.builder.build(left, right, str(fl))

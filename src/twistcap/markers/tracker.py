@@ -45,6 +45,7 @@ class _State:
     bounds: tuple = ()
     depth: DepthFilter = field(default_factory=DepthFilter)
     time_s: float | None = None  # of the last detection
+    steps: int = 1  # frame periods since the last frame processed (more than 1 when frames were dropped)
 
     def refresh_bounds(self) -> None:
         self.bounds = range_bounds(self.center, self.half)
@@ -52,7 +53,7 @@ class _State:
     def predicted(self) -> np.ndarray | None:
         if self.uv is None:
             return None
-        return self.uv + self.vel if self.lost == 0 else self.uv
+        return self.uv + self.vel * self.steps if self.lost == 0 else self.uv
 
 
 @dataclass
@@ -116,6 +117,7 @@ class MarkerTracker:
         nominal frame rate (the filters' time step; frames may arrive with gaps)."""
         self.config = config
         self.fps = float(fps)
+        self._last_time: float | None = None
         self.tc = config.tracker
         self.camera = camera
         self.stereo_q = None if stereo_q is None else np.asarray(stereo_q, dtype=np.float64)
@@ -137,7 +139,7 @@ class MarkerTracker:
         if p is None or self.tc.full_frame or 0 < self.tc.full_search_after <= s.lost:
             return 0, W, 0, H  # lost for a while (hidden, or out of view and back elsewhere): look everywhere
         tc = self.tc
-        speed = abs(s.vel[0]) + abs(s.vel[1])
+        speed = (abs(s.vel[0]) + abs(s.vel[1])) * s.steps
         half = tc.window_radius_factor * s.radius_px + tc.speed_factor * speed + tc.window_margin_px
         half += s.lost * (tc.lost_growth_px + speed)
         u, v = p
@@ -275,6 +277,13 @@ class MarkerTracker:
     # --- update ---------------------------------------------------------------------------------------
     def update(self, frame: Frame) -> list[MarkerObservation]:
         """Observations of every configured marker in ``frame`` (config order)."""
+        # Live capture drops frames when it falls behind: predict across the real time step.
+        steps = 1 if self._last_time is None else max(1, round((frame.time_s - self._last_time) * self.fps))
+        self._last_time = frame.time_s
+        windows = {}
+        for s in self.states:
+            s.steps = steps
+            windows[id(s)] = self._window(s)
         found: dict[int, _Blob] = {}
         for group in self.groups:
             members = [self.states[i] for i in group]
@@ -295,15 +304,16 @@ class MarkerTracker:
                     if radius > 0 and position[2] == position[2] and self._whole(b, position, radius):
                         position = self._on_centroid_ray(points, b, position, radius)
                 if s.pos is not None and s.lost == 0 and position[2] == position[2]:
-                    if abs(position[2] - (s.pos[2] + s.vel3[2])) > self.tc.depth_gate_m:
+                    if abs(position[2] - (s.pos[2] + s.vel3[2] * s.steps)) > self.tc.depth_gate_m:
                         position = None  # same colour, wrong depth: not this marker
             if b is None or position is None or position[2] != position[2]:
                 self._mark_lost(s)
-                out.append(MarkerObservation(s.spec.name, _NAN3, _NAN2, 0, "lost"))
+                out.append(MarkerObservation(s.spec.name, _NAN3, _NAN2, 0, "lost", window=windows[id(s)]))
                 continue
             filtered = self._filtered(s, position, frame.time_s)
             self._mark_found(s, b, position)
-            out.append(MarkerObservation(s.spec.name, filtered, np.array([b.u, b.v]), b.area, "tracked", position))
+            out.append(MarkerObservation(s.spec.name, filtered, np.array([b.u, b.v]), b.area, "tracked", position,
+                                         windows[id(s)]))
         if self.frames_seen == 0:
             missing = [s.spec.name for s in self.states if not s.seen]
             if missing:
@@ -376,10 +386,10 @@ class MarkerTracker:
             # alpha-beta filter on (u, v, x, y, z) at once: one small array op instead of many
             state = np.concatenate([s.uv, s.pos])
             vel = np.concatenate([s.vel, s.vel3])
-            pred = state + vel
+            pred = state + vel * s.steps
             r = np.concatenate([meas, position]) - pred
             state = pred + tc.alpha * r
-            vel = vel + tc.beta * r
+            vel = vel + tc.beta * r / s.steps
             s.uv, s.pos, s.vel, s.vel3 = state[:2], state[2:], vel[:2], vel[2:]
         s.radius_px = 0.6 * s.radius_px + 0.4 * float(np.sqrt(b.area / np.pi)) if s.seen else \
             float(np.sqrt(b.area / np.pi))
@@ -393,5 +403,5 @@ class MarkerTracker:
     def _mark_lost(self, s: _State) -> None:
         if s.seen:
             if s.lost == 0 and s.uv is not None:
-                s.uv = s.uv + s.vel  # last prediction; the window grows around it
+                s.uv = s.uv + s.vel * s.steps  # last prediction; the window grows around it
             s.lost += 1

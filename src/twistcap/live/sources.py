@@ -1,0 +1,271 @@
+"""Where live frames come from: a RealSense, OpenCV cameras (two, or one side-by-side stereo device), or a
+recording replayed on a clock. Each source runs a thread of its own that puts every frame into a
+:class:`~twistcap.live.slot.LatestSlot` as it arrives, and hands it to a recorder tap first."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..types import CameraModel, Frame
+from .slot import Captured, LatestSlot
+
+Tap = Callable[[Captured], None]
+
+
+class Source:
+    """A live source of frames. Subclasses fill in :meth:`_run` (the capture thread's loop)."""
+
+    kind = "?"
+    camera: CameraModel
+    fps: float
+    stereo_q: np.ndarray | None = None
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.started = threading.Event()  # set when the capture thread runs
+        self.error: Exception | None = None
+        self.captured = 0
+        self._slot: LatestSlot | None = None
+        self._tap: Tap | None = None
+
+    def start(self, slot: LatestSlot, tap: Tap | None = None) -> None:
+        self._slot, self._tap = slot, tap
+        self._thread = threading.Thread(target=self._guarded, name=f"twistcap-{self.kind}", daemon=True)
+        self._thread.start()
+
+    def _guarded(self) -> None:
+        try:
+            self.started.set()
+            self._run()
+        except Exception as exc:  # reported by the capture loop once it has saved what it has
+            self.error = exc
+        finally:
+            self._slot.close()
+
+    def _deliver(self, frame: Frame, raw: tuple = ()) -> None:
+        item = Captured(frame, time.monotonic(), raw)
+        self.captured += 1
+        if self._tap is not None:
+            self._tap(item)
+        self._slot.put(item)
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    def describe(self) -> dict:
+        return {"source": self.kind, "width": self.camera.width, "height": self.camera.height, "fps": self.fps}
+
+
+class ReplaySource(Source):
+    """A recording delivered at its own frame rate on a clock, as a camera would: when processing falls
+    behind, frames are dropped, not queued. Frames keep the recording's frame numbers and times."""
+
+    kind = "replay"
+
+    def __init__(self, recording, *, speed: float = 1.0) -> None:
+        super().__init__()
+        if not speed > 0:
+            raise InputError(f"replay speed must be positive, got {speed}")
+        self.recording = recording
+        self.camera, self.fps, self.stereo_q = recording.camera, recording.fps, recording.stereo_q
+        self.speed = speed
+        self.late = 0  # frames decoded after their due time (the source itself could not keep up)
+
+    def _run(self) -> None:
+        from ..io.prefetch import prefetch
+
+        t0 = None
+        frames = prefetch(self.recording.frames(), depth=4)
+        try:
+            for frame in frames:
+                if self._stop.is_set():
+                    return
+                if t0 is None:
+                    t0 = time.monotonic() - frame.time_s / self.speed
+                wait = t0 + frame.time_s / self.speed - time.monotonic()
+                if wait > 0:
+                    if self._stop.wait(wait):
+                        return
+                else:
+                    self.late += wait < -0.5 / self.fps
+                self._deliver(frame)
+        finally:
+            frames.close()
+
+    def describe(self) -> dict:
+        return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind}
+
+
+class OpenCVSource(Source):
+    """Stereo from OpenCV cameras: two devices (``opencv:0,1``), or one that delivers both views side by side
+    in one image. Video files stand in for devices (paced at their own frame rate)."""
+
+    kind = "opencv"
+
+    def __init__(self, devices: list[str], calibration: str | Path, *, side_by_side: bool = False,
+                 stereo_config=None) -> None:
+        import cv2
+
+        from ..calib.stereo import read_stereo_yaml
+        from ..io.stereo import StereoFrameBuilder
+
+        super().__init__()
+        if side_by_side != (len(devices) == 1):
+            raise InputError("opencv: give two cameras (opencv:0,1), or one with --side-by-side")
+        self.builder = StereoFrameBuilder(read_stereo_yaml(calibration), stereo_config)
+        self.camera, self.stereo_q = self.builder.camera, self.builder.q
+        self.devices, self.side_by_side = devices, side_by_side
+        self.captures = []
+        for d in devices:
+            cap = cv2.VideoCapture(int(d) if d.isdigit() else d)
+            if not cap.isOpened():
+                raise InputError(f"opencv:{d}: cannot open the camera or video file")
+            self.captures.append(cap)
+        self.files = all(not d.isdigit() for d in devices)
+        fps = self.captures[0].get(cv2.CAP_PROP_FPS)
+        self.fps = float(fps) if fps and fps > 0 else 30.0
+        w, h = self.builder.image_size
+        got_w = int(self.captures[0].get(cv2.CAP_PROP_FRAME_WIDTH)) // (2 if side_by_side else 1)
+        got_h = int(self.captures[0].get(cv2.CAP_PROP_FRAME_HEIGHT))
+        if (got_w, got_h) != (w, h):
+            raise InputError(f"opencv:{','.join(devices)}: the cameras deliver {got_w}x{got_h} per view, the stereo "
+                             f"calibration is for {w}x{h}")
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray] | None:
+        import cv2
+
+        for cap in self.captures:  # grab both first, then decode: the two exposures as close as possible
+            if not cap.grab():
+                return None
+        images = []
+        for cap in self.captures:
+            ok, bgr = cap.retrieve()
+            if not ok:
+                return None
+            images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        if self.side_by_side:
+            half = images[0].shape[1] // 2
+            return np.ascontiguousarray(images[0][:, :half]), np.ascontiguousarray(images[0][:, half:])
+        return images[0], images[1]
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        n = 0
+        source = f"opencv:{','.join(self.devices)}"
+        while not self._stop.is_set():
+            pair = self._read()
+            if pair is None:
+                if self.files:
+                    return  # end of the video files
+                raise InputError(f"{source}: the camera stopped delivering frames")
+            if self.files:  # a file is read as fast as it decodes: deliver it at its frame rate instead
+                wait = t0 + n / self.fps - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    return
+            time_s = n / self.fps if self.files else time.monotonic() - t0
+            left, points, right = self.builder.build(pair[0], pair[1], source)
+            self._deliver(Frame(n, time_s, left, points, right), raw=pair)
+            n += 1
+
+    def stop(self) -> None:
+        super().stop()
+        for cap in self.captures:
+            cap.release()
+
+    def describe(self) -> dict:
+        return {**super().describe(), "devices": self.devices, "side_by_side": self.side_by_side,
+                "baseline_m": round(self.builder.rectifier.calib.baseline_m, 4)}
+
+
+class RealSenseSource(Source):
+    """An Intel RealSense (or a ``pyrealsense2.software_device`` standing in for one): colour and depth at the
+    chosen size and fps, depth aligned to colour, intrinsics and depth scale from the device. With ``record``,
+    ``rs.recorder`` writes what the device delivers (its own file format; ``run`` reads it back)."""
+
+    kind = "realsense"
+
+    def __init__(self, serial: str | None = None, *, width: int | None = 640, height: int | None = 480,
+                 fps: int | None = 30, device=None, record: str | Path | None = None) -> None:
+        from ..io.realsense import RsStreams, import_rs, open_device
+
+        super().__init__()
+        rs = import_rs()
+        self.device = device if device is not None else open_device(serial)
+        self.recorder = None
+        if record is not None:
+            record = Path(record)
+            if record.suffix not in (".bag", ".db3"):
+                raise InputError(f"{record}: a RealSense recording is a .bag or .db3 file")
+            self.record_path = record
+            self._record_tmp = record.with_name(record.stem + ".part" + record.suffix)
+            self.recorder = rs.recorder(str(self._record_tmp), self.device)
+        self.streams = RsStreams(self.device, width=width, height=height, fps=fps)
+        self.camera, self.fps = self.streams.camera, self.streams.fps
+        self.serial = self.streams.serial()
+
+    def _run(self) -> None:
+        from ..calib.camera import depth_to_points
+
+        self.streams.start()
+        t0 = None
+        while not self._stop.is_set():
+            pair = self.streams.next_pair(timeout_s=0.2)
+            if pair is None:
+                continue
+            if t0 is None:
+                t0 = pair.timestamp_ms
+            self._deliver(Frame(pair.number, (pair.timestamp_ms - t0) / 1000.0, pair.color,
+                                depth_to_points(pair.depth, self.camera)))
+
+    def stop(self) -> None:
+        super().stop()
+        self.streams.stop()
+        if self.recorder is not None:
+            import os
+
+            self.recorder.pause()
+            self.recorder = None  # the file is closed when the recorder is released
+            import gc
+
+            gc.collect()
+            if self._record_tmp.exists():
+                os.replace(self._record_tmp, self.record_path)
+
+    def describe(self) -> dict:
+        return {**super().describe(), "serial": self.serial}
+
+
+def open_source(spec: str, *, stereo_calib: str | Path | None = None, side_by_side: bool = False,
+                width: int = 640, height: int = 480, fps: int = 30, record: str | Path | None = None,
+                stereo_config=None, speed: float = 1.0) -> Source:
+    """A source from its command-line form: ``realsense[:SERIAL]``, ``opencv:I[,J]`` or ``replay:PATH``."""
+    kind, _, rest = spec.partition(":")
+    if kind == "realsense":
+        return RealSenseSource(rest or None, width=width, height=height, fps=fps, record=record)
+    if kind == "opencv":
+        if stereo_calib is None:
+            raise InputError("opencv: a stereo camera needs its calibration (--stereo-calib stereo.yaml from "
+                             "'twistcap calibrate-stereo')")
+        devices = [d.strip() for d in rest.split(",") if d.strip()]
+        if not devices:
+            raise InputError("opencv: name the camera(s), e.g. opencv:0,1")
+        return OpenCVSource(devices, stereo_calib, side_by_side=side_by_side, stereo_config=stereo_config)
+    if kind == "replay":
+        from ..io.recording import open_recording
+
+        if not rest:
+            raise InputError("replay: name the recording, e.g. replay:rec/")
+        return ReplaySource(open_recording(rest, stereo=stereo_config), speed=speed)
+    raise InputError(f"{spec}: unknown source (realsense[:SERIAL], opencv:I,J or replay:PATH)")

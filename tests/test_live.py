@@ -1,0 +1,244 @@
+"""Live capture without a camera: a recording replayed on a clock, video files for OpenCV cameras, a
+pyrealsense2 software_device for a RealSense; stopping by signal; bad sources."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from twistcap import load_config, open_recording, run
+from twistcap.cli import main
+from twistcap.evaluation import evaluate
+from twistcap.live import LatestSlot, ReplaySource, capture
+from twistcap.live.slot import Captured
+from twistcap.io.results import read_markers_csv
+
+from .conftest import make_recording
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def replay_recording(tmp_path_factory) -> Path:
+    """40 frames of the default two-arm scene."""
+    return make_recording(tmp_path_factory.mktemp("live"), "rec", frames=40)
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory) -> Path:
+    """90 frames (3 s): long enough to be stopped half-way."""
+    return make_recording(tmp_path_factory.mktemp("live"), "long", frames=90)
+
+
+def test_the_slot_keeps_the_newest_frame_and_counts_the_ones_it_replaced():
+    slot = LatestSlot()
+    for k in range(3):
+        slot.put(Captured(k, 0.0))  # any payload does for the mailbox
+    assert slot.get(timeout=0.1).frame == 2
+    assert (slot.delivered, slot.dropped) == (3, 2)
+    assert slot.get(timeout=0.05) is None
+    slot.close()
+    assert slot.closed and slot.get() is None
+
+
+def test_a_slow_pipeline_drops_frames_and_keeps_the_cameras_frame_numbers(replay_recording, tmp_path):
+    config = load_config(replay_recording / "markers.toml")
+    result = capture(ReplaySource(open_recording(replay_recording)), config, tmp_path / "out",
+                     on_result=lambda r: time.sleep(0.08))  # ~3 frame periods per frame on purpose
+    live = result.session["live"]
+    assert live["frames_captured"] == 40 and live["ended"] == "end of source"
+    assert live["frames_dropped"] >= 15
+    assert live["frames_processed"] + live["frames_dropped"] == 40
+    frames, times, names, data = read_markers_csv(tmp_path / "out" / "markers.csv")
+    assert len(frames) == live["frames_processed"]
+    assert np.all(np.diff(frames) >= 1) and np.any(np.diff(frames) > 1)  # gaps where frames were dropped
+    np.testing.assert_allclose(times, frames / 30.0, atol=1e-6)  # the camera's own times
+    scores = evaluate(tmp_path / "out", replay_recording)
+    # Markers as good as offline (~1 mm; the causal filter only), despite the jumps across dropped frames.
+    assert max(m["rmse_mm"] for m in scores["markers"].values()) < 3.0
+    assert min(m["detection_rate"] for m in scores["markers"].values()) == 1.0
+    assert not list((tmp_path / "out").glob("*.tmp"))
+
+
+def test_replay_keeps_up_when_the_pipeline_does_and_records_what_it_captured(replay_recording, tmp_path):
+    config = load_config(replay_recording / "markers.toml")
+    result = capture(ReplaySource(open_recording(replay_recording), speed=0.25), config, tmp_path / "out",
+                     record=tmp_path / "copy")
+    live = result.session["live"]
+    assert live["frames_dropped"] <= 4  # a quarter of real time: room to spare even on a busy machine
+    assert live["latency_ms"]["median"] < 250
+    assert live["recording"]["frames"] == 40
+    copy = open_recording(tmp_path / "copy")
+    original = open_recording(replay_recording)
+    assert len(copy) == 40
+    np.testing.assert_array_equal(copy.read(7).color, original.read(7).color)
+    np.testing.assert_allclose(copy.read(7).points, original.read(7).points, atol=1e-3, equal_nan=True)
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _wait_for_rows(out: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Until the run is under way (its temporary row files exist), and then a second more."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(proc.stderr.read())
+        if out.exists() and list(out.glob("twist.csv.*.tmp")):
+            time.sleep(1.0)
+            return
+        time.sleep(0.05)
+    raise AssertionError("no rows appeared")
+
+
+@pytest.mark.parametrize("command", ["live", "run"])
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_mid_capture_keeps_every_processed_frame(long_recording, tmp_path, command, signum):
+    out = tmp_path / "out"
+    source = [f"replay:{long_recording}", "--speed", "0.5"] if command == "live" else [str(long_recording)]
+    proc = subprocess.Popen([sys.executable, "-m", "twistcap.cli", command, *source, "--config",
+                             str(long_recording / "markers.toml"), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_rows(out, proc)
+    proc.send_signal(signum)
+    code = proc.wait(timeout=60)
+    assert code == 0, proc.stderr.read()
+    session = json.loads((out / "session.json").read_text())
+    assert session["ended"] == "stopped"
+    processed = session["frames_processed"]
+    assert 0 < processed < 90
+    for name in ("markers.csv", "twist.csv", "palm.csv"):
+        rows = _rows(out / name)
+        assert len({r["frame"] for r in rows}) == processed, name
+    if command == "live":
+        assert session["live"]["frames_processed"] == processed
+    assert not list(out.glob("*.tmp"))
+
+
+def _video(path: Path, images: list[np.ndarray], fps: float) -> Path:
+    h, w = images[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h))  # lossless
+    assert writer.isOpened()
+    for image in images:
+        writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    writer.release()
+    return path
+
+
+@pytest.fixture(scope="module")
+def stereo_videos(tmp_path_factory):
+    """A synthetic stereo recording as two video files, and as one side-by-side video."""
+    from twistcap.io.images import read_color
+
+    root = tmp_path_factory.mktemp("videos")
+    rec = make_recording(root, "stereo", frames=20, stereo=True)
+    lefts = [read_color(p) for p in sorted((rec / "left").glob("*.png"))]
+    rights = [read_color(p) for p in sorted((rec / "right").glob("*.png"))]
+    return {"recording": rec, "left": _video(root / "left.avi", lefts, 30.0),
+            "right": _video(root / "right.avi", rights, 30.0),
+            "sbs": _video(root / "sbs.avi", [np.hstack(p) for p in zip(lefts, rights)], 30.0)}
+
+
+@pytest.mark.parametrize("layout", ["two cameras", "side by side"])
+def test_opencv_stereo_cameras_from_video_files(stereo_videos, tmp_path, layout):
+    rec = stereo_videos["recording"]
+    devices = f"opencv:{stereo_videos['left']},{stereo_videos['right']}" if layout == "two cameras" else \
+        f"opencv:{stereo_videos['sbs']}"
+    argv = ["live", devices, "--config", str(rec / "markers.toml"), "--out", str(tmp_path / "out"),
+            "--stereo-calib", str(rec / "stereo.yaml"), "--record", str(tmp_path / "copy")]
+    assert main(argv + (["--side-by-side"] if layout == "side by side" else [])) == 0
+    session = json.loads((tmp_path / "out" / "session.json").read_text())
+    assert session["live"]["frames_captured"] == 20
+    frames, _, names, data = read_markers_csv(tmp_path / "out" / "markers.csv")
+    assert data["tracked"].mean() > 0.9
+    scores = evaluate(tmp_path / "out", rec)
+    assert max(m["rmse_mm"] for m in scores["markers"].values()) < 5.0  # offline: 0.5-1.6 mm
+    copy = open_recording(tmp_path / "copy")  # the stereo layout, which run reads again
+    assert len(copy) == 20 and copy.stereo_q is not None
+
+
+def test_a_calibration_for_another_size_is_one_line_and_exit_2(stereo_videos, tmp_path, capsys):
+    rec = stereo_videos["recording"]
+    sbs = stereo_videos["sbs"]  # twice as wide as the calibration: read as two cameras, not side by side
+    code = main(["live", f"opencv:{sbs},{sbs}", "--config", str(rec / "markers.toml"), "--out",
+                 str(tmp_path / "out"), "--stereo-calib", str(rec / "stereo.yaml")])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "the stereo calibration is for" in err[-1]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("source, message", [
+    ("replay:/nonexistent/rec", "recording not found"),
+    ("webcam:0", "unknown source"),
+    ("opencv:0,1", "needs its calibration"),
+])
+def test_bad_sources_are_one_line_and_exit_2(replay_recording, tmp_path, capsys, source, message):
+    code = main(["live", source, "--config", str(replay_recording / "markers.toml"), "--out", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert message in err[-1] and err[-1].startswith("twistcap: error:")
+
+
+# --- RealSense, with a software_device standing in for the camera ----------------------------------------------
+rs = pytest.importorskip("pyrealsense2", reason="pyrealsense2 is the optional extra twistcap[realsense]")
+
+
+def test_no_realsense_connected_is_one_line_and_exit_2(replay_recording, tmp_path, capsys):
+    if len(rs.context().query_devices()):
+        pytest.skip("a RealSense is connected")
+    code = main(["live", "realsense", "--config", str(replay_recording / "markers.toml"), "--out", str(tmp_path / "o")])
+    assert code == 2
+    assert "no RealSense device connected" in capsys.readouterr().err
+
+
+def test_realsense_live_path_and_its_recording_read_back_by_run(replay_recording, tmp_path):
+    from twistcap.calib.camera import points_to_depth
+    from twistcap.io.realsense import SoftwareCamera
+    from twistcap.live import RealSenseSource
+
+    recording = open_recording(replay_recording)
+    config = load_config(replay_recording / "markers.toml")
+    camera = SoftwareCamera(recording.camera, recording.fps)
+    bag = tmp_path / "capture.db3"
+    source = RealSenseSource(device=camera.device, width=None, height=None, fps=None, record=bag)
+    frames = list(recording.frames())
+
+    def feed():  # the "camera": frames at 30 fps on a clock, once the capture runs
+        source.started.wait(timeout=60)
+        time.sleep(0.2)
+        t0 = time.monotonic()
+        for k, f in enumerate(frames):
+            time.sleep(max(0.0, t0 + k / recording.fps - time.monotonic()))
+            camera.push(f.index, f.time_s, np.asarray(f.color), points_to_depth(f.points, recording.camera))
+
+    feeder = threading.Thread(target=feed)
+    stop = threading.Event()
+    feeder.start()
+    threading.Thread(target=lambda: (feeder.join(), time.sleep(1.0), stop.set())).start()
+    live = capture(source, config, tmp_path / "live", stop=stop)
+    feeder.join()
+    assert live.session["live"]["frames_captured"] == len(frames)
+    _, _, _, data = read_markers_csv(tmp_path / "live" / "markers.csv")
+    assert data["tracked"].mean() > 0.95
+    assert bag.exists()
+
+    played = open_recording(bag)  # the layout run reads: rs.recorder's file, played back frame by frame
+    assert played.kind == "realsense" and len(played) == len(frames)
+    assert played.camera.fx == pytest.approx(recording.camera.fx)
+    from_bag = run(played, config, tmp_path / "from_bag")
+    from_folder = run(recording, config, tmp_path / "from_folder")
+    np.testing.assert_allclose(from_bag.markers, from_folder.markers, atol=1e-4, equal_nan=True)  # 0.1 mm
