@@ -1,12 +1,15 @@
 """The command line: help with examples, version, one-line errors with exit code 2, no partial output."""
 
+import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from twistcap import __version__
 from twistcap.cli import build_parser, main
+from twistcap.io.results import read_markers_csv
 
 
 def _commands():
@@ -125,3 +128,49 @@ def test_batch_runs_each_and_reports_failures(short_recording, tmp_path, capsys)
     text = capsys.readouterr()
     assert "missing_rec" in text.out and "failed: " in text.out and "1 of 2 recordings failed" in text.err
     assert (out / short_recording.name / "twist.csv").exists() and not (out / "missing_rec").exists()
+
+
+def test_pick_colors_proposes_a_config_that_tracks_the_markers(short_recording, tmp_path, capsys):
+    from twistcap.config import load_session_config
+
+    toml = tmp_path / "picked.toml"
+    assert main(["pick-colors", str(short_recording), "--frame", "3", "--out", str(toml)]) == 0
+    config = load_session_config(toml)
+    assert len(config.marker) == 6  # the six coloured markers of the scene, nothing else
+    out = tmp_path / "tracked"
+    assert main(["track", str(short_recording), "--config", str(toml), "--out", str(out)]) == 0
+    _, _, names, data = read_markers_csv(out / "markers.csv")
+    assert data["tracked"].mean() > 0.95
+    # Each proposed marker sits on one of the scene's markers (names are the picker's own).
+    from twistcap.synth.truth import SynthTruth
+
+    truth = SynthTruth(short_recording)
+    first = data["positions"][0]
+    nearest = np.min(np.linalg.norm(first[:, None] - truth.marker_centres[0][None], axis=2), axis=1)
+    # The starter config knows no marker size, so a position is the visible cap's, in front of the centre.
+    assert np.all(nearest < 0.02)
+
+
+def test_track_writes_markers_and_a_session_only(short_recording, tmp_path):
+    from twistcap.evaluation import evaluate
+
+    out = tmp_path / "tracked"
+    assert main(["track", str(short_recording), "--config", str(short_recording / "markers.toml"), "--out",
+                 str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["flows.npz", "markers.csv", "session.json"]
+    session = json.loads((out / "session.json").read_text())
+    assert session["command"] == "track" and session["ended"] == "complete"
+    scores = evaluate(out, short_recording)
+    assert max(m["rmse_mm"] for m in scores["markers"].values()) < 3.0
+
+
+@pytest.mark.slow
+def test_demo_renders_runs_and_scores_the_example(tmp_path, capsys):
+    assert main(["demo", str(tmp_path / "demo"), "--frames", "20"]) == 0
+    text = capsys.readouterr().out
+    assert "R_FOREARM" in text and "gain" in text
+    results = tmp_path / "demo" / "results"
+    for name in ("markers.csv", "twist.csv", "palm.csv", "session.json", "eval.json", "report.html"):
+        assert (results / name).exists(), name
+    scores = json.loads((results / "eval.json").read_text())
+    assert all(abs(v["gain"] - 1.0) < 0.2 for v in scores["twist"].values())

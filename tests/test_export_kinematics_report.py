@@ -88,21 +88,42 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def test_cli_export_and_report(marker_recording, tmp_path, capsys):
-    out = tmp_path / "res"
+@pytest.fixture(scope="module")
+def finished_run(marker_recording, tmp_path_factory):
+    """One run of the marker recording (R_WRIST hidden for 10 frames), exported in every format by the tests."""
+    out = tmp_path_factory.mktemp("export") / "res"
     assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
-                 str(out)]) == 0
-    assert main(["export", str(out), "--format", "c3d", "--fill-gaps", "12", "--lowpass", "6"]) == 0
-    x, names, fps = read_c3d(out / "markers.c3d")
+                 str(out), "--no-report"]) == 0
+    return out
+
+
+def test_c3d_export_fills_the_gap(finished_run):
+    assert main(["export", str(finished_run), "--format", "c3d", "--fill-gaps", "12", "--lowpass", "6"]) == 0
+    x, names, fps = read_c3d(finished_run / "markers.c3d")
     assert fps == 30.0 and "R_WRIST" in names and np.isfinite(x).all()  # the 10-frame gap filled
-    assert main(["export", str(out), "--format", "csv"]) == 0
-    assert (out / "markers_wide.csv").exists() and (out / "markers.csv").read_text().startswith("frame,time_s,marker")
-    assert main(["report", str(out), "--truth", str(marker_recording)]) == 0
-    html = (out / "report.html").read_text()
+
+
+def test_wide_csv_export(finished_run):
+    assert main(["export", str(finished_run), "--format", "csv"]) == 0
+    header = (finished_run / "markers_wide.csv").read_text().splitlines()[0]
+    assert header.startswith("frame,time_s,") and "R_WRIST_x" in header
+    assert (finished_run / "markers.csv").read_text().startswith("frame,time_s,marker")
+
+
+def test_report_page_from_the_command_line(finished_run, marker_recording):
+    assert main(["report", str(finished_run), "--truth", str(marker_recording)]) == 0
+    html = (finished_run / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 4 and "R_FOREARM" in html and "Joint angles" in html
+    assert "twistcap-data" in html  # the 3D view's data
+
+
+def test_export_of_a_folder_without_a_run_is_one_line(tmp_path, capsys):
     assert main(["export", str(tmp_path / "nothing"), "--format", "trc"]) == 2
     assert "markers.csv" in capsys.readouterr().err
-    # BVH: the skeleton from the session's links; its hands turn with the measured twist
+
+
+def test_bvh_export_follows_the_markers_and_the_twist(finished_run):
+    out = finished_run
     assert main(["export", str(out), "--format", "bvh", "--fill-gaps", "12"]) == 0
     bvh = read_bvh(out / "skeleton.bvh")
     assert bvh["fps"] == pytest.approx(30.0) and {"R_SHOULDER", "R_ELBOW", "R_WRIST", "L_WRIST"} <= set(bvh["names"])
@@ -120,21 +141,31 @@ def test_cli_export_and_report(marker_recording, tmp_path, capsys):
     roll = np.degrees(np.arctan2(np.sum(np.cross(hand_y[0], hand_y) * _unit(fore), axis=1), hand_y @ hand_y[0]))
     ok = seen & np.isfinite(twist)
     assert np.max(np.abs((roll - (twist - twist[0]))[ok][:10])) < 3.0  # while the forearm barely swings
-    # OpenSim motion file: elbow flexion from the markers, pro_sup = the cumulative twist
+
+
+def test_mot_export_has_elbow_flexion_and_pronation(finished_run):
+    out = finished_run
     assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12"]) == 0
     times, cols, degrees = read_mot(out / "angles.mot")
     assert degrees and {"elbow_flex_r", "elbow_flex_l", "pro_sup_r", "pro_sup_l"} <= set(cols)
+    twist = read_twist_csv(out / "twist.csv")["R_FOREARM"]["twist"]
     frames = np.rint(times * 30.0).astype(int)
     np.testing.assert_allclose(cols["pro_sup_r"], twist[frames], atol=1e-5)
-    sh = mnames.index("R_SHOULDER")
+    _, _, mnames, mdata = read_markers_csv(out / "markers.csv")
+    sh, elbow, wrist = (mnames.index(n) for n in ("R_SHOULDER", "R_ELBOW", "R_WRIST"))
     flex = elbow_flexion_deg(mdata["positions"][frames, sh], mdata["positions"][frames, elbow],
                              mdata["positions"][frames, wrist])
     ok = np.isfinite(flex)
     np.testing.assert_allclose(cols["elbow_flex_r"][ok], flex[ok], atol=0.05)  # (gaps filled in the file)
     assert len(times) >= 0.9 * len(twist)
-    # --lowpass filters pro/supination like the markers: smoother, same course
+
+
+def test_mot_lowpass_filters_pronation_like_the_markers(finished_run):
+    out = finished_run
+    assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12", "--out", str(out / "raw.mot")]) == 0
     assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12", "--lowpass", "3",
                  "--out", str(out / "smooth.mot")]) == 0
+    _, cols, _ = read_mot(out / "raw.mot")
     _, smooth, _ = read_mot(out / "smooth.mot")
     raw, low = cols["pro_sup_r"], smooth["pro_sup_r"]
     both = np.isfinite(raw) & np.isfinite(low)

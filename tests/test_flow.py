@@ -13,7 +13,7 @@ from twistcap import CameraModel, Frame
 from twistcap.calib import depth_to_points, ray_map
 from twistcap.config import FlowConfig, HCHConfig
 from twistcap.flow import dis_flow, hch_descriptors, hch_flow, histogram_distance, prepare_frame, sample_markers
-from twistcap.flow import _kernels as K
+from twistcap.flow import _coherence_kernels as CK, _hch_kernels as HK, _lk_kernels as LK
 from twistcap.flow.hch import plane_point
 from twistcap.flow.match import describe_pixels
 from twistcap.geometry import axis_angle_matrix, rigid
@@ -60,14 +60,14 @@ def test_descriptor_kernel_matches_numpy_reference(hch, short_recording):
     np.testing.assert_allclose(ff.cache.store[slots][valid], desc[valid], atol=1e-6)
     np.testing.assert_allclose(ff.cache.planes[slots][valid], plane[valid], atol=1e-7)
     planes = np.empty((len(pixels), 6))
-    K.fit_planes(ff.points, ff.fx, pixels[:, 0], pixels[:, 1], hch.radius_m, hch.min_points, planes)
+    HK.fit_planes(ff.points, ff.fx, pixels[:, 0], pixels[:, 1], hch.radius_m, hch.min_points, planes)
     np.testing.assert_allclose(planes[valid], plane[valid], atol=1e-7)
-    mode = int(K.pack_params(hch)[K.P_DIST])
+    mode = int(HK.pack_params(hch)[HK.P_DIST])
     from twistcap.flow.hch import total_weight
 
     a, b = desc[valid][:20], desc[valid][20:40]
     ref = histogram_distance(a, b, hch)
-    ker = [K.distance(x, y, mode, total_weight(hch)) for x, y in zip(a, b)]
+    ker = [HK.distance(x, y, mode, total_weight(hch)) for x, y in zip(a, b)]
     np.testing.assert_allclose(ker, ref, atol=1e-12)
 
 
@@ -76,7 +76,7 @@ def test_depth_range_kernel_matches_numpy(rng):
     points[rng.random((30, 40)) < 0.2] = np.nan
     us, vs = rng.integers(0, 40, 50), rng.integers(0, 30, 50)
     out = np.empty(50)
-    K.depth_range(points, us, vs, 2, out)
+    HK.depth_range(points, us, vs, 2, out)
     for i in range(50):
         z = points[max(vs[i] - 2, 0):vs[i] + 3, max(us[i] - 2, 0):us[i] + 3, 2]
         assert out[i] == pytest.approx(np.nanmax(z) - np.nanmin(z) if np.isfinite(z).any() else 0.0)
@@ -228,13 +228,13 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     k = np.array([rec.camera.fx, rec.camera.fy, rec.camera.cx, rec.camera.cy])
     planes = np.array([ffa.cache.planes[slot] for slot in describe_pixels(ffa, px)])
     plain = (np.eye(4), k, planes, False, False)
-    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False, *plain)
+    LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False, *plain)
     assert ok.sum() > 40
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-6)
     ref_s, ok_s_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True)
     out_s, ok_s = np.empty((len(px), 2)), np.zeros(len(px), bool)
-    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_s, ok_s, True,
+    LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_s, ok_s, True,
                 *plain)
     np.testing.assert_array_equal(ok_s, ok_s_ref)
     np.testing.assert_allclose(out_s[ok_s], ref_s[ok_s], atol=1e-6)
@@ -244,7 +244,7 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     ref_w, ok_w_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True,
                                           motion=motion, intrinsics=k, gain=True, planes=planes)
     out_w, ok_w = np.empty((len(px), 2)), np.zeros(len(px), bool)
-    K.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_w, ok_w, True,
+    LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_w, ok_w, True,
                 motion, k, planes, True, True)
     np.testing.assert_array_equal(ok_w, ok_w_ref)
     np.testing.assert_allclose(out_w[ok_w], ref_w[ok_w], atol=1e-5)
@@ -323,3 +323,18 @@ def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_pat
     assert sum(counts["masked"]) > 2 * sum(counts["pyramid"])
     masked = np.concatenate(errors["masked"])
     assert np.median(masked) <= 0.0025 and (masked < 0.004).mean() >= 0.75
+
+
+def test_neighbour_coherence_kernel_matches_numpy(rng):
+    """The coherence check's kernel: each vector's distance from the per-component median of its k nearest
+    other points' vectors (brute force, as a reference)."""
+    points = rng.normal(size=(60, 3))
+    vectors = rng.normal(size=(60, 2))
+    k = 6
+    out = np.empty(60)
+    CK.neighbour_median_residuals(points, vectors, k, out)
+    d = np.linalg.norm(points[:, None] - points[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    nearest = np.argsort(d, axis=1)[:, :k]
+    expected = np.linalg.norm(vectors - np.median(vectors[nearest], axis=1), axis=1)
+    np.testing.assert_allclose(out, expected, atol=1e-9)

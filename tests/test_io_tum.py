@@ -80,9 +80,22 @@ def test_tum_groundtruth(tmp_path):
     assert open_recording(root).describe()["groundtruth_poses"] == 2
 
 
-def test_real_tum_frame_depth_scale():
+def test_real_tum_frame_through_the_reader_has_the_files_depths(tmp_path):
+    """The real frame as a TUM folder: the reader's point map holds the depths the file stores, in metres
+    (TUM's 5000 units per metre; the values below were read off the PNG once, independently of twistcap)."""
+    import shutil
+
     folder = shared_data("rgbd", "tum_single")
-    depth = read_depth(folder / "TUM_depth.png")
-    metres = depth[depth > 0] / 5000.0
-    assert depth.dtype == np.uint16 and depth.shape == (480, 640)
-    assert 0.3 < np.median(metres) < 6.0  # a Kinect v1 indoor scene
+    root = tmp_path / "tum"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    shutil.copy(folder / "TUM_color.png", root / "rgb" / "1.000000.png")
+    shutil.copy(folder / "TUM_depth.png", root / "depth" / "1.000000.png")
+    (root / "rgb.txt").write_text("1.000000 rgb/1.000000.png\n")
+    (root / "depth.txt").write_text("1.000000 depth/1.000000.png\n")
+    frame = open_recording(root, camera="tum-fr2").read(0)
+    assert frame.points.shape == (480, 640, 3) and frame.color.dtype == np.uint8
+    for (v, u), metres in (((240, 320), 2.184), ((100, 100), 2.241), ((400, 500), 2.333)):
+        assert frame.points[v, u, 2] == pytest.approx(metres, abs=1e-6)
+    fr2 = TUM_PRESETS["tum-fr2"]
+    assert frame.points[240, 320, 0] == pytest.approx((320 - fr2.cx) / fr2.fx * 2.184, rel=1e-3)

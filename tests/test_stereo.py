@@ -132,7 +132,7 @@ def test_stereo_recording_bad_input(stereo_recording, tmp_path):
 def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
     """The flow-end depth refinement: sub-pixel disparity on the forearms, kernel equal to its NumPy twin,
     better than SGBM's own disparity at the same points, and a variance that says which points are worse."""
-    from twistcap.flow import _kernels as K
+    from twistcap.flow import _coherence_kernels as CK, _hch_kernels as HK, _lk_kernels as LK
     from twistcap.flow import prepare_frame
     from twistcap.flow.lk import stereo_lk_reference
 
@@ -152,7 +152,7 @@ def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
     d_sgbm = fb / z[v.astype(int), u.astype(int)]
     depth = ff.points[..., 2]
     out, ok, var = np.empty(len(u)), np.zeros(len(u), bool), np.empty(len(u))
-    K.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02, 10, out, ok, var)
+    LK.stereo_lk(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02, 10, out, ok, var)
     ref, ok_ref, var_ref = stereo_lk_reference(ff.lightness_f32, ff.right_lightness, depth, u, v, d_sgbm, 4, 0.02)
     np.testing.assert_array_equal(ok, ok_ref)
     np.testing.assert_allclose(out[ok], ref[ok], atol=1e-5)

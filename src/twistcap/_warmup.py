@@ -18,7 +18,7 @@ def warm_up(stereo: bool = False) -> float:
     import time
 
     from .config import load_session_config
-    from .io.recording import open_recording
+    from .io.open import open_recording
     from .pipeline import run
     from .synth import synthesize
     from .synth.config import load_synth_config

@@ -148,7 +148,7 @@ def run_task(task: BatchTask, config: SessionConfig) -> BatchOutcome:
     started = time.time()
     worker = f"{socket.gethostname()}:{os.getpid()}"
     try:
-        from .io.recording import open_recording
+        from .io.open import open_recording
         from .pipeline import run
 
         recording = open_recording(task.recording, camera=task.camera, stereo=config.stereo)

@@ -45,7 +45,7 @@ def _add_recording_options(p: argparse.ArgumentParser) -> None:
 
 def _open(args, stereo=None):
     """Open the recording named on the command line (stereo: disparity settings from the config's [stereo])."""
-    from .io.recording import open_recording
+    from .io.open import open_recording
 
     return open_recording(args.recording, camera=args.camera, strict=args.strict, stereo=stereo,
                           max_dt_s=args.max_dt_ms / 1000.0)
@@ -130,7 +130,7 @@ def cmd_pick_colors(args) -> int:
     from .io.images import read_color
     from .markers.pick import find_color_blobs, propose_markers, starter_config
 
-    if args.recording.is_file():
+    if args.recording.is_file() and args.recording.suffix.lower() not in (".bag", ".db3"):  # one image
         color, source = read_color(args.recording), str(args.recording)
     else:
         recording = _open(args)
@@ -163,14 +163,23 @@ def cmd_run(args) -> int:
     recording = _open(args, config.stereo)
     progress = Progress("running", len(recording))
     with stop_on_signals() as stop:
-        result = run(recording, config, args.out, progress=progress, stop=stop)
+        result = run(recording, config, args.out, progress=progress, stop=stop, save_flows=not args.no_flows)
     progress.close()
     session = result.session
+    extras = []
+    if args.overlay:
+        from .report import write_overlay
+
+        extras.append(write_overlay(args.out, recording=recording).name)
+    if not args.no_report:  # written once, at the end: no per-frame cost
+        from .report import write_report
+
+        extras.append(write_report(args.out).name)
     tw = session["quality"]["twist"]
     parts = ", ".join(f"{k}: twist estimated in {100 * v['estimated_fraction']:.0f} % of frames" for k, v in tw.items())
     print(f"processed {session['frames_processed']} frames at {session['timing']['frames_per_second']} frames/s "
-          f"({config.twist.method}); {parts}; results in {args.out}/ (markers.csv, twist.csv, palm.csv, session.json)"
-          + _ended_note(session))
+          f"({config.twist.method}); {parts}; results in {args.out}/ (markers.csv, twist.csv, palm.csv, session.json"
+          + "".join(f", {e}" for e in (["flows.npz"] if not args.no_flows else []) + extras) + ")" + _ended_note(session))
     return 0
 
 
@@ -345,6 +354,17 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_overlay(args) -> int:
+    from ._progress import Progress
+    from .report import write_overlay
+
+    progress = Progress("drawing", 0)
+    out = write_overlay(args.results, out=args.out, encoder=args.encoder, progress=progress)
+    progress.close()
+    print(f"wrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="twistcap", formatter_class=_formatter,
                      description="Motion capture from one RGB-D or stereo camera: colour markers, joint "
@@ -412,6 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--twist-method", choices=["fit", "vote"], help="measured angle (default) or the paper's vote")
     p.add_argument("--frame-gap", type=int, help="match frame t also against t-k (k > 1) and average, in place of keyframes")
+    p.add_argument("--no-flows", action="store_true", help="do not keep the flows (flows.npz, for the 3D view)")
+    p.add_argument("--no-report", action="store_true", help="do not write report.html at the end")
+    p.add_argument("--overlay", action="store_true", help="also write overlay.mp4 (the frames with the results drawn)")
     p.set_defaults(func=cmd_run)
 
     p = _command(sub, "eval", "Score a run against the ground truth of a synthetic recording.",
@@ -469,6 +492,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", type=Path)
     p.add_argument("--truth", type=Path, help="a synthetic recording: draw its ground truth too")
     p.set_defaults(func=cmd_report)
+
+    p = _command(sub, "overlay", "Draw the results on the recording's frames: overlay.mp4 in the results folder.",
+                 "twistcap overlay results")
+    p.add_argument("results", type=Path, help="output folder of 'twistcap run'")
+    p.add_argument("--out", type=Path, help="video file (default results/overlay.mp4)")
+    p.add_argument("--encoder", choices=["auto", "ffmpeg", "opencv", "png"], default="auto",
+                   help="H.264 through imageio-ffmpeg, MPEG-4 through OpenCV, or a PNG sequence (default: the "
+                        "first available)")
+    p.set_defaults(func=cmd_overlay)
 
     p = _command(sub, "demo", "Render a built-in example, run the whole pipeline on it and score it.",
                  "twistcap demo demo_out")

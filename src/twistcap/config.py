@@ -172,7 +172,7 @@ class FlowConfig:
 
     def lk_mask_for(self, stereo: bool) -> str:
         """``lk_mask`` made concrete: "auto" is symmetric on RGB-D and the plain surface mask on stereo (measured,
-        session 5: on stereo the symmetric mask made the left arm's rate worse on every motion, 0.53/0.64/0.35 ->
+        On stereo the symmetric mask made the left arm's rate worse on every motion, 0.53/0.64/0.35 ->
         0.55/0.70/0.39 deg/frame, and helped the right arm at 1 Hz only; the depth maps' holes leave fewer
         mirrored pairs)."""
         return self.lk_mask if self.lk_mask != "auto" else ("surface" if stereo else "symmetric")
@@ -281,11 +281,11 @@ class TwistConfig:
         image positions are refined below the pixel (``flow.refine = "lk"``), else the 3D fit. Measured on the
         synthetic arms: on stereo the joint fit beats the 3D one by far (rate RMSE 1.8 -> 0.7 deg/frame, session
         2); on RGB-D it drifted without keyframes (3 s without twist: 4.1 deg against 2.0), and with keyframes
-        and symmetric Lucas-Kanade windows it is the better one there too (docs/benchmarks.md, session 5). It
+        and symmetric Lucas-Kanade windows it is the better one there too (docs/history.md). It
         leans on the image positions, so with HCH-only flows (three times less precise) it is worse (plain
         sleeve, HCH only: R 14.3 deg/frame against 7.0). The limb filter is on for RGB-D (tennis serve
         1.01/0.79 -> 0.41/0.40 deg/frame, with the wider box and min_flows 40) and off on stereo, whose noisier
-        normals cost it good points (1 Hz 0.65/1.25 -> 0.86/1.33, session 6)."""
+        normals cost it good points (1 Hz 0.65/1.25 -> 0.86/1.33, docs/history.md)."""
         resolved = self
         if self.fit_space == "auto":
             resolved = replace(resolved, fit_space="joint" if refined_positions else "3d")
@@ -367,6 +367,10 @@ def load_toml(path: str | Path) -> dict:
         raise InputError(f"{path}: config file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: malformed TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not UTF-8 text (TOML files are UTF-8)") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a config file") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read config ({exc.strerror})") from None
 

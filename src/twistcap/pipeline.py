@@ -208,7 +208,7 @@ def session_record(recording_facts: dict, config: SessionConfig, pipeline: Pipel
 
 def run(recording: Recording, config: SessionConfig, out: str | Path | None = None, *, twist: bool | None = None,
         baseline: bool = False, progress: Progress | None = None, stop: threading.Event | None = None,
-        smooth: bool = True, link_threads: bool = True) -> RunResult:
+        smooth: bool = True, link_threads: bool = True, save_flows: bool = True) -> RunResult:
     """The main job: markers, invisible-marker flow and twist over a whole recording.
 
     Parameters
@@ -227,6 +227,8 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
         stream (:func:`process`, live capture) has the causal filter only.
     link_threads
         Each twist link on a thread of its own (see :class:`Pipeline`).
+    save_flows
+        Also write ``flows.npz`` (the invisible markers' flows, decimated, for the viewer and the overlay video).
 
     >>> import twistcap
     >>> rec = twistcap.open_recording(getfixture("example_recording"))
@@ -243,7 +245,8 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     if out is not None:
         from .io.session_writer import SessionWriter
 
-        writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth, fps=recording.fps)
+        writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth, fps=recording.fps,
+                               flows_for=config.marker_names if save_flows else None)
     decoded = DecodedFrames(recording, timer)
     frames = iter(decoded)
     results = pipeline.stream(frames)

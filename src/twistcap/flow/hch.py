@@ -9,7 +9,7 @@ and two chromatic channels (CIELab a*, b*; or hue and saturation). The descripto
 the two chromatic channels. Nothing in it depends on a direction within the tangent plane, so it does not
 change when the surface turns about its normal.
 
-This module is the NumPy reference. ``twistcap.flow._kernels`` holds numba twins used on the hot path; the
+This module is the NumPy reference. ``twistcap.flow._hch_kernels`` holds numba twins used on the hot path; the
 tests check that the two agree.
 """
 
@@ -30,7 +30,7 @@ class DescriptorCache:
     invisible markers, the forward-backward check, the next frame pair) is described once."""
 
     def __init__(self, shape: tuple[int, int], config: HCHConfig, capacity: int = 4096) -> None:
-        from ._kernels import pack_params
+        from ._hch_kernels import pack_params
 
         self.config = config
         self.params = pack_params(config)

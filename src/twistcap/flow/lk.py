@@ -8,7 +8,7 @@ twisting sleeve by 4-5 % (-0.15 px of 3.5 px), enough to under-read twist by a s
 zero-mean window cuts that to about 1 %.
 
 Inverse-compositional form (Baker & Matthews 2004): the 2x2 normal matrix comes from the template (frame a)
-once; each iteration samples frame b bilinearly. ``twistcap.flow._kernels.masked_lk`` is the numba twin.
+once; each iteration samples frame b bilinearly. ``twistcap.flow._lk_kernels.masked_lk`` is the numba twin.
 """
 
 from __future__ import annotations

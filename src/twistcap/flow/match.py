@@ -19,7 +19,9 @@ from ..calib.camera import normalized_coordinates, project
 from ..config import FlowConfig
 from ..errors import ShapeError
 from ..types import CameraModel, Flow3D
-from . import _kernels as K
+from . import _coherence_kernels as CK
+from . import _hch_kernels as HK
+from . import _lk_kernels as LK
 from .hch import FlowFrame, plane_point, total_weight
 from .lk import gradients
 
@@ -29,7 +31,7 @@ def describe_pixels(ff: FlowFrame, pixels: np.ndarray) -> np.ndarray:
     cache = ff.cache
     cache.reserve(len(pixels))
     slots = np.empty(len(pixels), dtype=np.int64)
-    K.describe_many(ff.points, ff.colors, ff.fx, pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64),
+    HK.describe_many(ff.points, ff.colors, ff.fx, pixels[:, 0].astype(np.int64), pixels[:, 1].astype(np.int64),
                     cache.params, cache.slots, cache.store, cache.planes, cache.ok, cache.count, slots)
     return slots
 
@@ -84,7 +86,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     radius_px = config.search_radius_m * camera.fx / pred[:, 2]
     radius_px = np.where(valid & np.isfinite(radius_px), radius_px, 0.0)
     cb = ff_b.cache
-    mode = int(cb.params[K.P_DIST])
+    mode = int(cb.params[HK.P_DIST])
     W = total_weight(hc)
     gate = 1.5 * config.search_radius_m
 
@@ -93,7 +95,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         uv, d1, d2, slot = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
 
         def run():
-            K.match(desc_a[idx], pred_uv[idx], pred[idx], radius_px[idx], gate, config.coarse_step_px, climb,
+            HK.match(desc_a[idx], pred_uv[idx], pred[idx], radius_px[idx], gate, config.coarse_step_px, climb,
                     parabola, cb.params, mode, W, ff_b.points, ff_b.colors, ff_b.fx, cb.slots, cb.store, cb.planes,
                     cb.ok, cb.count, uv, d1, d2, slot)
         _with_room(cb, run, 16 * n + 1024)
@@ -132,7 +134,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         # End point: the plane of the neighbourhood at the nearest pixel, met by the sub-pixel viewing ray.
         near = np.rint(end_uv[sel]).astype(np.int64)
         planes = np.empty((len(near), 6))
-        K.fit_planes(ff_b.points, ff_b.fx, near[:, 0], near[:, 1], hc.radius_m, hc.min_points, planes)
+        HK.fit_planes(ff_b.points, ff_b.fx, near[:, 0], near[:, 1], hc.radius_m, hc.min_points, planes)
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
         end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
     start_sigma = end_sigma = np.full(M, np.nan)  # depth standard deviations: known on stereo frames
@@ -163,7 +165,7 @@ def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int,
     d = np.empty(len(sel))
     var = np.empty(len(sel))
     ok = np.zeros(len(sel), dtype=np.bool_)
-    K.stereo_lk(ff.lightness_f32, ff.right_lightness, ff.points[..., 2], uv[sel, 0].astype(np.float64),
+    LK.stereo_lk(ff.lightness_f32, ff.right_lightness, ff.points[..., 2], uv[sel, 0].astype(np.float64),
                 uv[sel, 1].astype(np.float64), d0, half, depth_tol_m, 10, d, ok, var)
     homog = np.stack([uv[sel, 0], uv[sel, 1], d, np.ones(len(sel))], axis=1) @ Q.T
     refined = homog[:, :3] / homog[:, 3:]
@@ -184,7 +186,7 @@ def coherent(start: np.ndarray, motion_px: np.ndarray, valid: np.ndarray, tolera
         return out
     vec = np.ascontiguousarray(motion_px[idx], dtype=np.float64)
     residual = np.empty(len(idx))
-    K.neighbour_median_residuals(np.ascontiguousarray(start[idx], dtype=np.float64), vec, k, residual)
+    CK.neighbour_median_residuals(np.ascontiguousarray(start[idx], dtype=np.float64), vec, k, residual)
     limit = max(tolerance_px, 3.0 * 1.4826 * float(np.median(residual)))
     out[idx] = residual <= limit
     return out
@@ -197,7 +199,7 @@ def _back_check(ff_a: FlowFrame, cb, start_px: np.ndarray, slots_b: np.ndarray, 
     back = np.empty((len(start_px), 2))
     step = config.coarse_step_px
     radius = step * max(1, int(np.ceil(config.fb_tolerance_px / step)))
-    _with_room(ca, lambda: K.match_back(slots_b, cb.store, start_px, radius, step, ca.params, mode, W, ff_a.points,
+    _with_room(ca, lambda: HK.match_back(slots_b, cb.store, start_px, radius, step, ca.params, mode, W, ff_a.points,
                                         ff_a.colors, ff_a.fx, ca.slots, ca.store, ca.planes, ca.ok, ca.count, back),
                len(start_px) * (2 * radius // step + 1) ** 2)
     return np.hypot(back[:, 0] - start_px[:, 0], back[:, 1] - start_px[:, 1]) <= config.fb_tolerance_px
@@ -244,7 +246,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     edge = np.zeros(len(end_uv), dtype=bool)
     if config.lk_depth_jump_m > 0:  # windows across a depth edge see two motions at once: not trusted
         jump = np.empty(len(sel))
-        K.depth_range(ff_a.points, pixels[sel, 0], pixels[sel, 1], half, jump)
+        HK.depth_range(ff_a.points, pixels[sel, 0], pixels[sel, 1], half, jump)
         edge[sel[jump > config.lk_depth_jump_m]] = True
         sel = sel[jump <= config.lk_depth_jump_m]
     if not len(sel):
@@ -256,7 +258,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     status = np.zeros(len(sel), dtype=np.bool_)
     m, k, warp = _window_warp(camera, motion, config)
     planes_a = np.ascontiguousarray(start_planes[sel]) if start_planes is not None else np.full((len(sel), 6), np.nan)
-    K.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
+    LK.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue,
                 refined, status, _symmetric(ff_a, config), m, k, planes_a, warp and start_planes is not None,
                 config.lk_gain)
@@ -313,8 +315,8 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     planes_b = np.full((len(ends), 6), np.nan)
     if use:
         a = anchor.astype(np.int64)
-        K.fit_planes(ff_b.points, ff_b.fx, a[:, 0], a[:, 1], config.hch.radius_m, config.hch.min_points, planes_b)
-    K.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
+        HK.fit_planes(ff_b.points, ff_b.fx, a[:, 0], a[:, 1], config.hch.radius_m, config.hch.min_points, planes_b)
+    LK.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
                 planes_b, use, config.lk_gain)
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
@@ -384,7 +386,7 @@ def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.nd
         # Lucas-Kanade will not be trusted across depth edges: do not spend markers there.
         half = lk_half_window(ff, config, float(np.nanmedian(ff.points[vs, us, 2])))
         jump = np.empty(len(us))
-        K.depth_range(ff.points, us.astype(np.int64), vs.astype(np.int64), half, jump)
+        HK.depth_range(ff.points, us.astype(np.int64), vs.astype(np.int64), half, jump)
         inside = jump <= config.lk_depth_jump_m
         us, vs, score = us[inside], vs[inside], score[inside]
         if not len(us):

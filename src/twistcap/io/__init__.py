@@ -1,7 +1,8 @@
 """Readers and writers of recordings."""
 
 from .images import read_color, read_depth, write_png
-from .recording import Recording, open_recording
+from .open import open_recording
+from .recording import Recording
 from .tum import TUM_PRESETS, TumRecording, associate
 from .twistcap_layout import RecordingWriter, TwistcapRecording, write_recording
 

@@ -26,6 +26,9 @@ def atomic_file(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator[
     fd, tmp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; outputs get the user's usual permissions
     try:
         with open(tmp, mode, **kwargs) as handle:
             yield handle

@@ -85,7 +85,29 @@ def session_links(session: dict, where: str) -> list:
         raise InputError(f"{where}: no links in the session's configuration")
     return [from_dict(LinkSpec, e, f"{where}: link {k}") for k, e in enumerate(entries)]
 
+def _reader(what: str):
+    """Any failure to read or parse the file becomes one :class:`InputError` naming it (the reader's own
+    messages, which say more, pass through)."""
+    import functools
 
+    def wrap(read):
+        @functools.wraps(read)
+        def guarded(path, *args, **kwargs):
+            try:
+                return read(path, *args, **kwargs)
+            except InputError:
+                raise
+            except FileNotFoundError:
+                raise InputError(f"{path}: file not found") from None
+            except UnicodeDecodeError:
+                raise InputError(f"{path}: not a {what} (not UTF-8 text)") from None
+            except (ValueError, KeyError, IndexError, TypeError, csv.Error, OSError) as exc:
+                raise InputError(f"{path}: malformed {what} ({type(exc).__name__})") from None
+        return guarded
+    return wrap
+
+
+@_reader("palm.csv")
 def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
     """palm.csv -> {link: (frames, 3, 3) hand frames, camera frame; NaN where unknown or absent}."""
     from scipy.spatial.transform import Rotation
@@ -110,6 +132,7 @@ def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
     return out
 
 
+@_reader("twist.csv")
 def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """twist.csv -> {link: {"frame", "time_s", "direction", "rate", "twist", "n_flows", "confidence"}} (NaN empty)."""
     path = Path(path)
@@ -133,6 +156,7 @@ def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     return {k: {kk: np.asarray(vv) for kk, vv in v.items()} for k, v in out.items()}
 
 
+@_reader("markers.csv")
 def read_markers_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, np.ndarray]]:
     """Read markers.csv into arrays.
 

@@ -28,11 +28,19 @@ class SessionWriter:
     smooth_markers
         markers.csv is written at :meth:`commit` from the positions given there (the two-way smoothed ones of a
         whole recording) instead of row by row.
+    flows_for
+        Marker names: also keep the flows, search windows and votes of every frame for flows.npz
+        (:mod:`twistcap.io.flows`), written at :meth:`commit`.
     """
 
     def __init__(self, out: str | Path, *, twist: bool, flush: bool = False, smooth_markers: bool = False,
-                 fps: float = 30.0) -> None:
+                 fps: float = 30.0, flows_for: list[str] | None = None) -> None:
         self.out = Path(out)
+        self.flows = None
+        if flows_for is not None:
+            from .flows import FlowRecorder
+
+            self.flows = FlowRecorder(flows_for)
         self.flush = flush
         self.deferred: list[tuple] | None = [] if smooth_markers else None
         self._stack = contextlib.ExitStack()
@@ -48,6 +56,8 @@ class SessionWriter:
 
     def write(self, result) -> None:
         """Rows of one :class:`twistcap.results.FrameResult`."""
+        if self.flows is not None:
+            self.flows.add(result)
         if self.deferred is not None:
             self.deferred.append((result.index, result.time_s, result.markers))
         else:
@@ -71,6 +81,8 @@ class SessionWriter:
                     [replace(o, position=markers[k, i]) if o.tracked else o for i, o in enumerate(observations)]
                 self.markers.write(index, time_s, rows)
         self._stack.close()
+        if self.flows is not None:
+            self.flows.save(self.out / "flows.npz")
         write_session(self.out / "session.json", session)
         self.done = True
 

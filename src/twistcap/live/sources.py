@@ -105,7 +105,8 @@ class ReplaySource(Source):
             frames.close()
 
     def describe(self) -> dict:
-        return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind}
+        return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind,
+                "speed": self.speed, "frames_late": self.late}
 
 
 class OpenCVSource(Source):
@@ -263,7 +264,7 @@ def open_source(spec: str, *, stereo_calib: str | Path | None = None, side_by_si
             raise InputError("opencv: name the camera(s), e.g. opencv:0,1")
         return OpenCVSource(devices, stereo_calib, side_by_side=side_by_side, stereo_config=stereo_config)
     if kind == "replay":
-        from ..io.recording import open_recording
+        from ..io.open import open_recording
 
         if not rest:
             raise InputError("replay: name the recording, e.g. replay:rec/")

@@ -1,5 +1,6 @@
-"""Plots and an HTML report of a session (matplotlib, imported lazily)."""
+"""The report page (plots, the interactive 3D view) and the overlay video of a session."""
 
 from .html import write_report
+from .overlay import write_overlay
 
-__all__ = ["write_report"]
+__all__ = ["write_overlay", "write_report"]

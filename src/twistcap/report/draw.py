@@ -56,8 +56,8 @@ def draw_frame(color: np.ndarray, markers, twist, camera: CameraModel, *, max_fl
                 for i, (p, q) in zip(idx, zip(a, b)):
                     cv2.arrowedLine(image, _pt(p), _pt(q), KEPT if kept[i] else REJECTED, 1, tipLength=0.3)
         rate = e.rate_deg
-        arrow = "+" if rate > 0 else "-" if rate < 0 else "0"
-        text = f"{e.link}: {arrow} {rate:+.1f} deg/frame, {e.twist_deg:+.0f} deg" if rate == rate else \
+        turning = "turning +x_L" if rate > 0 else "turning -x_L" if rate < 0 else "still"
+        text = f"{e.link}: {turning} {rate:+.1f} deg/frame, twist {e.twist_deg:+.0f} deg" if rate == rate else \
             f"{e.link}: no estimate"
         cv2.putText(image, text, (8, 18 + 18 * k * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale, (255, 255, 255),
                     2 * scale)

@@ -117,7 +117,15 @@ class SynthTruth:
         npz = self.path / "truth" / "scene.npz"
         if not npz.exists():
             raise InputError(f"{self.path}: no ground truth (truth/scene.npz); is this a synthetic recording?")
-        with np.load(npz) as data:
+        try:
+            self._load(npz)
+        except InputError:
+            raise
+        except Exception as exc:  # numpy and zipfile raise many kinds on a damaged archive
+            raise InputError(f"{npz}: damaged ground-truth file ({type(exc).__name__})") from None
+
+    def _load(self, npz: Path) -> None:
+        with np.load(npz, allow_pickle=False) as data:
             self.body_names = [str(x) for x in data["body_names"]]
             self.body_poses = data["body_poses"]
             self.primitive_names = [str(x) for x in data["primitive_names"]]

@@ -54,6 +54,8 @@ class TwistEstimate:
     profile_beta: float = 0.0  # the profile's shape: twist(f) = twist_deg (1 - beta (1 - f)), f along the link
     link_length_m: float = float("nan")
     axis: np.ndarray | None = None  # (3,) the limb's axis in the previous frame (camera frame)
+    votes: dict | None = None  # the paper's six bins (+x .. -z) over the valid flows, in the link frame
+    link_frame: np.ndarray | None = None  # (3, 3) columns x_L, y_L, z_L in the previous frame (camera frame)
 
 
 @dataclass
@@ -374,11 +376,13 @@ class LinkTwist:
         kept = np.zeros(len(match.flow), dtype=bool)
         if match.fit.inliers is not None:
             kept[np.nonzero(match.flow.valid)[0][match.fit.inliers]] = True
+        L, residual = self._local_flows(match.flow, match.motion, prev.ends)
+        votes = vote(residual, self.config).counts if len(residual) else None
         return TwistEstimate(self.link.name, direction, rate_deg, math.degrees(self.twist), int(n_used), float(conf),
                              math.degrees(measured) if np.isfinite(measured) else float("nan"),
                              math.degrees(stderr) if np.isfinite(stderr) else float("nan"), self.palm.copy(), ends[1],
                              match.flow, kept, self._proximal_deg(), self.limb.beta(match.fit.mean_fraction),
-                             _length(ends), match.axis)
+                             _length(ends), match.axis, votes, L)
 
     def _proximal_deg(self) -> float:
         """The cumulative twist at the ``from`` end under the profile learnt so far."""
@@ -452,17 +456,23 @@ class LinkTwist:
         if kf is None or not matched or abs(self.twist - kf.twist) > limit or _swing(kf.ends, current.ends) > limit:
             self.keyframe = _Keyframe(current.ff, current.ends, self.twist, current.others, self.twist_var)
 
-    def _vote(self, flow: Flow3D, T: np.ndarray, ends_prev) -> tuple[float, float, int, float]:
+    def _local_flows(self, flow: Flow3D, T: np.ndarray, ends_prev) -> tuple[np.ndarray, np.ndarray]:
+        """The link frame of the previous pose, and the valid flows in it (the link's own motion removed when
+        the configuration says so): what the paper's six bins count."""
         v = flow.valid
-        if v.sum() < self.config.min_flows:
-            return float("nan"), float("nan"), int(v.sum()), 0.0
         L = link_frame(*ends_prev)
         if self.config.remove_link_motion:
             moved = flow.start[v] @ T[:3, :3].T + T[:3, 3]
             residual = (flow.end[v] - moved) @ T[:3, :3]  # back in the previous frame's orientation
         else:
             residual = flow.end[v] - flow.start[v]
-        votes = vote(residual @ L, self.config)
+        return L, residual @ L
+
+    def _vote(self, flow: Flow3D, T: np.ndarray, ends_prev) -> tuple[float, float, int, float]:
+        v = flow.valid
+        if v.sum() < self.config.min_flows:
+            return float("nan"), float("nan"), int(v.sum()), 0.0
+        votes = vote(self._local_flows(flow, T, ends_prev)[1], self.config)
         conf = 0.0 if votes.counts["+z"] + votes.counts["-z"] == 0 else abs(votes.counts["+y"] - votes.counts["-y"]) / \
             max(votes.counts["+y"] + votes.counts["-y"], 1)
         return votes.direction * math.radians(self.config.vote_angle_deg), float("nan"), int(v.sum()), conf
