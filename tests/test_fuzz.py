@@ -25,6 +25,7 @@ def base(tmp_path_factory) -> Path:
     """A 3-frame recording and a finished run of it (with its evaluation)."""
     root = tmp_path_factory.mktemp("fuzz")
     rec = make_recording(root, "rec", frames=3)
+    make_recording(root, "stereo", frames=2, stereo=True)
     run(open_recording(rec), load_config(rec / "markers.toml"), root / "out")
     assert main(["eval", str(root / "out"), "--truth", str(rec)]) == 0
     return root
@@ -71,6 +72,10 @@ TARGETS = [
     ("rec/camera.json", ["live", "replay:{rec}", "--config", "{rec}/markers.toml", "--out", "{tmp}/o", "--speed", "4"]),
     ("rec/markers.toml", ["batch", "{rec}", "--config", "{rec}/markers.toml", "--out", "{tmp}/b", "--in-process"]),
     ("synth.toml", ["synth", "{tmp}/s", "--config", "{root}/synth.toml", "--frames", "2"]),
+    ("stereo/stereo.yaml", ["info", "{root}/stereo"]),
+    ("stereo/left/000001.png", ["run", "{root}/stereo", "--config", "{root}/stereo/markers.toml", "--out", "{tmp}/o"]),
+    ("capture.db3", ["info", "{root}/capture.db3"]),
+    ("motion.c3d", ["synth", "{tmp}/s", "--motion", "c3d", "--motion-file", "{root}/motion.c3d", "--frames", "2"]),
     ("motion.csv", ["synth", "{tmp}/s", "--motion", "csv", "--motion-file", "{root}/motion.csv", "--frames", "2"]),
 ]
 

@@ -204,3 +204,18 @@ def test_gap_in_numbering_warns_or_fails_with_strict(tmp_path, rng):
 def test_frame_type_checks_shapes():
     with pytest.raises(Exception, match="points"):
         Frame(0, 0.0, np.zeros((4, 4, 3), np.uint8), np.zeros((4, 5, 3), np.float32))
+
+
+def test_realsense_depth_alignment_moves_depth_into_the_colour_camera():
+    """A flat wall 2 m away seen by a depth camera 5 cm to the left of the colour camera: in the colour camera the
+    wall's depth is unchanged and its edge moves by fx * 0.05 / 2 = 13 px."""
+    from twistcap.io.realsense import align_depth
+    from twistcap.types import CameraModel
+
+    cam = CameraModel(64, 48, 520.0, 520.0, 31.5, 23.5, depth_scale=1000.0)
+    depth = np.zeros((48, 64), np.uint16)
+    depth[:, 32:] = 2000  # the wall fills the right half
+    aligned = align_depth(depth, cam, cam, np.eye(3), np.array([-0.05, 0.0, 0.0]))
+    assert set(np.unique(aligned[aligned > 0])) == {2000}
+    edge = np.argmax(aligned[24] > 0)
+    assert edge == 32 - 13

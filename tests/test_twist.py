@@ -16,6 +16,8 @@ from twistcap.synth import SynthTruth
 from twistcap.twist import fit_twist, link_frame, vote
 from twistcap.cli import main
 
+from .conftest import make_recording
+
 CONFIG = TwistConfig()
 
 
@@ -442,3 +444,31 @@ def test_normal_line_vote_kernel_matches_numpy_reference(rng):
     got, want = normal_line_peak(P, N, radii, 0.0067), normal_line_peak_reference(P, N, radii, 0.0067)
     np.testing.assert_allclose(got, want, atol=1e-12)
     assert np.linalg.norm(got) < 0.01  # the axis, at the origin
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", ["rigid", "linear"])
+def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
+    """A sleeve twisting from 0 at the elbow to the full twist at the wrist: twist_deg follows the wrist (the
+    truth), proximal_twist_deg stays near 0 and the slope is the difference over the link's length; a rigid
+    sleeve reads the same at both ends."""
+    from twistcap.evaluation import evaluate
+    from twistcap.io.results import read_twist_csv
+
+    rec = make_recording(tmp_path, profile, frames=120, twist_profile=profile, **{"parametric.twist_hz": 0.6})
+    run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
+    scores = evaluate(tmp_path / "out", rec)["twist"]
+    twist = read_twist_csv(tmp_path / "out" / "twist.csv")
+    for link, d in twist.items():
+        assert scores[link]["gain"] == pytest.approx(1.0, abs=0.08), link
+        late = np.arange(len(d["twist"])) >= 60  # once the profile's shape has been learnt (2 s prior)
+        amplitude = np.nanmax(np.abs(d["twist"][late]))
+        proximal = np.nanmax(np.abs(d["proximal_twist"][late]))
+        if profile == "linear":
+            assert proximal < 0.35 * amplitude, link
+        else:
+            np.testing.assert_allclose(d["proximal_twist"][late], d["twist"][late], atol=0.03 * amplitude)
+        ok = np.abs(d["slope"]) > 1.0
+        length = (d["twist"][ok] - d["proximal_twist"][ok]) / d["slope"][ok]
+        if ok.any():
+            assert np.all((length > 0.15) & (length < 0.4))  # metres: a forearm's length

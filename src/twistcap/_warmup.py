@@ -30,3 +30,35 @@ def warm_up(stereo: bool = False) -> float:
         run(open_recording(path), load_session_config(path / "markers.toml"))
     _done.add(stereo)
     return time.perf_counter() - t0
+
+
+KERNEL_MODULES = ("flow/_hch_kernels.py", "flow/_lk_kernels.py", "flow/_coherence_kernels.py",
+                  "markers/_kernels.py", "twist/_kernels.py")
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds the kernels of every kernel module (beside the sources, or under
+    NUMBA_CACHE_DIR). False after a fresh install: the first run would spend its first frames compiling."""
+    import os
+
+    root = Path(__file__).parent
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
+    for module in KERNEL_MODULES:
+        source = root / module
+        places = [source.parent / "__pycache__"]
+        if cache_dir:
+            places.append(Path(cache_dir))
+        if not any(any(p.rglob(f"{source.stem}.*.nbi")) for p in places if p.exists()):
+            return False
+    return True
+
+
+def compile_if_needed(say=print) -> float:
+    """After a fresh install: compile the kernels now, with a message, so that the job's own rate is the steady
+    one. Returns the seconds spent (0 when the cache was there)."""
+    if kernels_cached():
+        return 0.0
+    say("twistcap: compiling the numba kernels (once after installing; about a minute)...")
+    seconds = warm_up()
+    say(f"twistcap: kernels compiled in {seconds:.0f} s and cached")
+    return seconds

@@ -9,7 +9,6 @@ import sys
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 from . import __version__
 from .errors import InputError, TwistcapError
@@ -535,6 +534,10 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     warnings.showwarning = _showwarning
     try:
+        if args.command in ("run", "track", "demo", "live", "batch"):
+            from ._warmup import compile_if_needed
+
+            compile_if_needed(lambda m: print(m, file=sys.stderr))
         return int(args.func(args) or 0)
     except TwistcapError as exc:
         sys.stderr.write(f"twistcap: error: {exc}\n")

@@ -138,7 +138,7 @@ class FlowConfig:
     spacing_px: int = 3  # minimum distance between invisible markers
     max_markers: int = 300  # per region (link)
     texture_quality: float = 0.02  # keep points whose texture score reaches this fraction of the best
-    min_texture: float = 0.3  # ... and at least this much (1 = "just enough", flow.match.texture_score)
+    min_texture: float = 0.3  # ... and at least this much (1 = "just enough", flow.sample.texture_score)
     shape_weight: float = 0.0  # weight of surface relief in the sampling score (plain sleeves: try 1.0)
     search_radius_m: float = 0.012  # candidates within this 3D distance of the predicted position
     coarse_step_px: int = 2  # grid step of the first search pass (then 1-pixel refinement)

@@ -190,7 +190,7 @@ def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:
         raise InputError(f"{path}: stereo calibration not found")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error:
+    except (cv2.error, SystemError, UnicodeDecodeError):  # OpenCV's parser fails in several ways on junk
         raise InputError(f"{path}: not an OpenCV FileStorage file") from None
     if not fs.isOpened():
         raise InputError(f"{path}: not an OpenCV FileStorage file")
@@ -224,6 +224,11 @@ def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:
                                   per_view_errors=mat("per_view_errors"))
     except cv2.error as exc:
         raise InputError(f"{path}: malformed stereo calibration ({exc.err})") from None
+    except (SystemError, ValueError, TypeError, AttributeError) as exc:
+        raise InputError(f"{path}: malformed stereo calibration ({type(exc).__name__})") from None
     finally:
         fs.release()
-    return calib if all(v is not None for v in rect.values()) else calib.rectified()
+    try:
+        return calib if all(v is not None for v in rect.values()) else calib.rectified()
+    except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
+        raise InputError(f"{path}: the calibration cannot be rectified ({type(exc).__name__})") from None

@@ -53,8 +53,9 @@ def write_c3d(path: str | os.PathLike, trajectories: np.ndarray, names: list[str
     os.replace(tmp, path)
 
 
-def read_c3d(path: str | os.PathLike) -> tuple[np.ndarray, list[str], float]:
-    """Read a C3D written by :func:`write_c3d` (or any C3D): camera-frame metres, NaN where residual < 0."""
+def read_c3d_points(path: str | os.PathLike) -> tuple[np.ndarray, list[str], float]:
+    """Any C3D's points as stored: (T, N, 3) metres in the file's own lab frame, NaN where the residual says
+    the sample is missing; the labels as written; the point rate."""
     import ezc3d
 
     path = Path(path)
@@ -62,16 +63,22 @@ def read_c3d(path: str | os.PathLike) -> tuple[np.ndarray, list[str], float]:
         raise InputError(f"{path}: file not found")
     try:
         c = ezc3d.c3d(str(path))
-    except Exception as exc:
-        raise InputError(f"{path}: cannot read C3D ({exc})") from None
-    p = c["parameters"]["POINT"]
-    names = [str(n) for n in p["LABELS"]["value"]]
-    fps = float(np.asarray(p["RATE"]["value"]).ravel()[0])
-    units = str(np.asarray(p["UNITS"]["value"]).ravel()[0]).strip().lower() if "UNITS" in p else "mm"
-    scale = 0.001 if units == "mm" else 1.0
-    data = np.transpose(np.asarray(c["data"]["points"][:3]), (2, 1, 0)) * scale
-    res = np.asarray(c["data"]["meta_points"]["residuals"])[0].T
+        p = c["parameters"]["POINT"]
+        names = [str(n) for n in p["LABELS"]["value"]]
+        fps = float(np.asarray(p["RATE"]["value"]).ravel()[0])
+        units = str(np.asarray(p["UNITS"]["value"]).ravel()[0]).strip().lower() if "UNITS" in p else "mm"
+        data = np.transpose(np.asarray(c["data"]["points"][:3], dtype=np.float64), (2, 1, 0))
+        res = np.asarray(c["data"]["meta_points"]["residuals"])[0].T
+    except Exception as exc:  # ezc3d raises plain RuntimeError/ValueError (or worse) on corrupt files
+        raise InputError(f"{path}: cannot read C3D ({type(exc).__name__}: {exc})") from None
+    data *= 0.001 if units == "mm" else 1.0
     data[res < 0] = np.nan
+    return data, names, fps
+
+
+def read_c3d(path: str | os.PathLike) -> tuple[np.ndarray, list[str], float]:
+    """Read a C3D written by :func:`write_c3d` (or any C3D with Y up): camera-frame metres, NaN where missing."""
+    data, names, fps = read_c3d_points(path)
     return lab_to_camera(data), names, fps
 
 

@@ -198,21 +198,30 @@ class RsStreams:
         return np.ascontiguousarray(color[..., ::-1]) if self.bgr else color
 
     def align(self, depth: np.ndarray) -> np.ndarray:
-        """Raw depth in the colour camera's pixels (what ``rs.align`` to colour gives): every depth pixel lifted
-        to 3D, moved into the colour camera, projected, the nearest kept where several land on one pixel."""
+        """Raw depth in the colour camera's pixels (what ``rs.align`` to colour gives)."""
         if self.aligned:
             return depth
-        from ..calib.camera import depth_to_points, project
+        return align_depth(depth, self.depth_camera, self.camera, self.rotation, self.translation)
 
-        points = depth_to_points(depth, d).reshape(-1, 3).astype(np.float64)
-        points = points[np.isfinite(points[:, 2])]
-        moved = points @ self.rotation.T + self.translation
-        uv = np.rint(project(moved, c)).astype(np.int64)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height) & (moved[:, 2] > 0)
-        units = np.full(c.width * c.height, np.inf)
-        np.minimum.at(units, uv[ok, 1] * c.width + uv[ok, 0], moved[ok, 2] * c.depth_scale)
-        units[~np.isfinite(units)] = 0
-        return np.rint(units).astype(np.uint16).reshape(c.height, c.width)
+
+def align_depth(depth: np.ndarray, depth_camera: CameraModel, color_camera: CameraModel, rotation: np.ndarray,
+                translation: np.ndarray) -> np.ndarray:
+    """Raw depth (H, W) uint16 of ``depth_camera`` as seen from ``color_camera``: every depth pixel lifted to 3D,
+    moved by ``rotation`` and ``translation`` (depth to colour), projected, the nearest kept where several land
+    on one pixel; 0 where none does."""
+    from ..calib.camera import depth_to_points, project
+
+    d, c = depth_camera, color_camera
+    points = depth_to_points(depth, d).reshape(-1, 3).astype(np.float64)
+    points = points[np.isfinite(points[:, 2])]
+    moved = points @ np.asarray(rotation).T + np.asarray(translation)
+    moved = moved[moved[:, 2] > 0]
+    uv = np.rint(project(moved, c)).astype(np.int64)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < c.width) & (uv[:, 1] >= 0) & (uv[:, 1] < c.height)
+    units = np.full(c.width * c.height, np.inf)
+    np.minimum.at(units, uv[ok, 1] * c.width + uv[ok, 0], moved[ok, 2] * c.depth_scale)
+    units[~np.isfinite(units)] = 0
+    return np.rint(units).astype(np.uint16).reshape(c.height, c.width)
 
 
 def open_device(serial: str | None = None):

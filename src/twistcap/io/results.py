@@ -16,6 +16,8 @@ from ..types import MarkerObservation
 MARKER_COLUMNS = ["frame", "time_s", "marker", "x_m", "y_m", "z_m", "u_px", "v_px", "n_px", "state"]
 TWIST_COLUMNS = ["frame", "time_s", "link", "direction", "twist_rate_deg_per_frame", "twist_deg", "n_flows",
                  "confidence"]
+#: The twist profile along the link (docs/conventions.md); files written before it have the columns above only.
+PROFILE_COLUMNS = ["proximal_twist_deg", "twist_slope_deg_per_m"]
 
 
 def _num(value: float, digits: int) -> str:
@@ -45,12 +47,14 @@ class TwistCsvWriter:
 
     def __init__(self, handle: IO[str]) -> None:
         self.writer = csv.writer(handle, lineterminator="\n")
-        self.writer.writerow(TWIST_COLUMNS)
+        self.writer.writerow(TWIST_COLUMNS + PROFILE_COLUMNS)
 
     def write(self, frame: int, time_s: float, estimate) -> None:
         e = estimate
+        slope = (e.twist_deg - e.proximal_twist_deg) / e.link_length_m if e.link_length_m > 0 else float("nan")
         self.writer.writerow([frame, f"{time_s:.6f}", e.link, int(e.direction), _num(e.rate_deg, 4),
-                              _num(e.twist_deg, 4), int(e.n_flows), _num(e.confidence, 3)])
+                              _num(e.twist_deg, 4), int(e.n_flows), _num(e.confidence, 3),
+                              _num(e.proximal_twist_deg, 4), _num(slope, 4)])
 
 
 PALM_COLUMNS = ["frame", "time_s", "link", "qw", "qx", "qy", "qz", "x_m", "y_m", "z_m"]
@@ -134,7 +138,8 @@ def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
 
 @_reader("twist.csv")
 def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
-    """twist.csv -> {link: {"frame", "time_s", "direction", "rate", "twist", "n_flows", "confidence"}} (NaN empty)."""
+    """twist.csv -> {link: {"frame", "time_s", "direction", "rate", "twist", "n_flows", "confidence",
+    "proximal_twist", "slope"}} (NaN where empty, or where an older file has no profile columns)."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: file not found")
@@ -145,7 +150,7 @@ def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
             raise InputError(f"{path}: not a twist.csv (expected columns {', '.join(TWIST_COLUMNS)})")
         for r in reader:
             d = out.setdefault(r["link"], {k: [] for k in ("frame", "time_s", "direction", "rate", "twist", "n_flows",
-                                                            "confidence")})
+                                                            "confidence", "proximal_twist", "slope")})
             d["frame"].append(int(r["frame"]))
             d["time_s"].append(float(r["time_s"]))
             d["direction"].append(int(r["direction"]))
@@ -153,6 +158,8 @@ def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
             d["twist"].append(float(r["twist_deg"]) if r["twist_deg"] else np.nan)
             d["n_flows"].append(int(r["n_flows"]))
             d["confidence"].append(float(r["confidence"]) if r["confidence"] else np.nan)
+            d["proximal_twist"].append(float(r["proximal_twist_deg"]) if r.get("proximal_twist_deg") else np.nan)
+            d["slope"].append(float(r["twist_slope_deg_per_m"]) if r.get("twist_slope_deg_per_m") else np.nan)
     return {k: {kk: np.asarray(vv) for kk, vv in v.items()} for k, v in out.items()}
 
 

@@ -24,7 +24,7 @@ def _b64(array: np.ndarray, dtype: str) -> str:
 def viewer_data(results: Path, session: dict, truth=None) -> dict:
     """Everything the viewer draws, per frame position of markers.csv."""
     frames, times, names, data = read_markers_csv(results / "markers.csv")
-    T, N = len(frames), len(names)
+    T = len(frames)
     links = [{"name": l["name"], "from": names.index(l["from"]), "to": names.index(l["to"]),
               "twist": bool(l.get("twist", False))}
              for l in session.get("config", {}).get("link", []) if l["from"] in names and l["to"] in names]

@@ -178,6 +178,10 @@ def motion_from_csv(path: str | Path, fps: float) -> SceneMotion:
             rows = list(csv.DictReader(handle))
     except FileNotFoundError:
         raise InputError(f"{path}: motion CSV not found") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: motion CSV is not UTF-8 text") from None
+    except (csv.Error, OSError) as exc:
+        raise InputError(f"{path}: cannot read the motion CSV ({type(exc).__name__})") from None
     if not rows:
         raise InputError(f"{path}: motion CSV has no rows")
     columns = set(rows[0])
@@ -306,23 +310,12 @@ def motion_from_c3d(path: str | Path, fps: float, *, start_s: float = 0.0, durat
     so the arms stay in view, and (``in_place``) the slow drift of the trunk is removed so that a
     walking subject walks on the spot. Data are resampled to ``fps`` with cubic splines.
     """
-    import ezc3d
+    from ..export.formats import read_c3d_points
 
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: C3D file not found")
-    try:
-        c3d = ezc3d.c3d(str(path))
-    except Exception as exc:  # ezc3d raises plain RuntimeError/ValueError on corrupt files
-        raise InputError(f"{path}: cannot read C3D ({exc})") from None
-    point = c3d["parameters"]["POINT"]
-    labels = [str(x).split(":")[-1].strip() for x in point["LABELS"]["value"]]
-    rate = float(np.asarray(point["RATE"]["value"]).ravel()[0])
-    units = str(np.asarray(point["UNITS"]["value"]).ravel()[0]).strip().lower() if "UNITS" in point else "mm"
-    scale = 0.001 if units == "mm" else 1.0
-    data = np.asarray(c3d["data"]["points"][:3], dtype=np.float64) * scale  # (3, N, T)
-    residuals = np.asarray(c3d["data"]["meta_points"]["residuals"])[0]
-    data[:, residuals < 0] = np.nan
+    points, names, rate = read_c3d_points(path)
+    labels = [n.split(":")[-1].strip() for n in names]
+    data = np.transpose(points, (2, 1, 0))  # (3, N, T)
 
     def find(options: tuple, side: str) -> np.ndarray | None:
         for name in options:
@@ -404,13 +397,16 @@ def motion_from_c3d(path: str | Path, fps: float, *, start_s: float = 0.0, durat
 
 
 def _fill_gaps(x: np.ndarray, path: Path) -> np.ndarray:
-    """Linear interpolation over missing samples; a marker missing throughout is an error."""
+    """Every gap of one marker's (T, 3) samples filled linearly (the project's gap filler), the ends held at
+    the first and last valid sample; a marker missing throughout is an error."""
+    from ..kinematics import fill_gaps
+
     bad = np.isnan(x).any(axis=1)
     if bad.all():
         raise InputError(f"{path}: an arm marker has no valid sample in the selected span")
-    if bad.any():
-        idx = np.arange(len(x))
-        x = np.stack([np.interp(idx, idx[~bad], x[~bad, k]) for k in range(3)], axis=-1)
+    x = fill_gaps(x[:, None], max_gap=len(x), method="linear")[:, 0]
+    good = np.flatnonzero(~bad)
+    x[: good[0]], x[good[-1] + 1:] = x[good[0]], x[good[-1]]
     return x
 
 

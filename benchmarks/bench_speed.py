@@ -1,0 +1,80 @@
+"""`twistcap run` speed against an earlier revision of twistcap, in the same run: the two are run alternately
+in fresh processes on the same recording (PNG decoding included), and the ratio of their frames/s is the figure.
+
+    python benchmarks/bench_speed.py                       # against 19668f8, the code when the issues were filed
+    python benchmarks/bench_speed.py --baseline HEAD~3 --repeats 5
+    python benchmarks/bench_speed.py --stereo              # the stereo pair of the same motion
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from _common import OUT, ROOT, recording, save, table
+
+
+def worktree(rev: str) -> Path:
+    """A checkout of ``rev`` under bench_out/ (made once per revision)."""
+    sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    path = OUT / "baseline-src" / sha
+    if not (path / "src" / "twistcap").exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["git", "worktree", "add", "--detach", "--force", str(path), sha], cwd=ROOT, check=True,
+                       capture_output=True)
+    return path
+
+
+def one_run(src: Path, rec: Path, extra: list[str]) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "PYTHONPATH": str(src)}
+        out = Path(tmp) / "out"
+        proc = subprocess.run([sys.executable, "-m", "twistcap.cli", "run", str(rec), "--config",
+                               str(rec / "markers.toml"), "--out", str(out), *extra], env=env, capture_output=True,
+                              text=True)
+        if proc.returncode:
+            raise SystemExit(f"run failed ({src}): {proc.stderr.strip().splitlines()[-1]}")
+        return json.loads((out / "session.json").read_text())["timing"]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--baseline", default="19668f8", help="git revision to compare against (default 19668f8)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--stereo", action="store_true")
+    p.add_argument("--frames", type=int, default=180)
+    args = p.parse_args()
+    overrides = {"frames": args.frames, "parametric.twist_hz": 0.6, **({"stereo": True} if args.stereo else {})}
+    rec = recording("speed-stereo" if args.stereo else "speed-rgbd", **overrides)
+    base = worktree(args.baseline)
+    fps = {"current": [], "baseline": []}
+    timing = {}
+    for _ in range(args.repeats):
+        t = one_run(ROOT / "src", rec, ["--no-report"])
+        fps["current"].append(t["frames_per_second"])
+        timing["current"] = t
+        t = one_run(base / "src", rec, [])
+        fps["baseline"].append(t["frames_per_second"])
+        timing["baseline"] = t
+    med = {k: statistics.median(v) for k, v in fps.items()}
+    rows = [(name, " / ".join(f"{x:.1f}" for x in fps[name]), f"{med[name]:.1f}",
+             ", ".join(f"{k} {v:.1f}" for k, v in timing[name]["ms_per_frame"].items()))
+            for name in ("current", "baseline")]
+    print(f"`twistcap run`, {'stereo' if args.stereo else 'RGB-D'} two-arm recording, {args.frames} frames "
+          f"640x480, fresh process per run (kernels from the on-disk cache), interleaved:")
+    print(table(rows, ("code", "frames/s per run", "median", "ms per frame (last run)")))
+    print(f"\nratio current / baseline ({args.baseline}): {med['current'] / med['baseline']:.2f}")
+    save("speed" + ("-stereo" if args.stereo else ""), {"fps": fps, "ratio": med["current"] / med["baseline"],
+                                                         "baseline": args.baseline, "timing": timing})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
