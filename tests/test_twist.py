@@ -324,7 +324,7 @@ def test_run_outputs_and_palm(run_out):
     with open(out / "twist.csv") as fh:
         header = fh.readline().strip().split(",")
     assert header == ["frame", "time_s", "link", "direction", "twist_rate_deg_per_frame", "twist_deg", "n_flows",
-                      "confidence"]
+                      "confidence", "proximal_twist_deg", "twist_slope_deg_per_m"]
     rows = list(csv.DictReader(open(out / "palm.csv")))
     left = [r for r in rows if r["link"] == "L_FOREARM"]
     q = np.array([[float(r[k]) for k in ("qw", "qx", "qy", "qz")] for r in left])
