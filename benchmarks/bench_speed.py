@@ -56,6 +56,8 @@ def main() -> int:
     base = worktree(args.baseline)
     fps = {"current": [], "baseline": []}
     timing = {}
+    for src in (ROOT / "src", base / "src"):  # compile each tree's kernels into its cache first (not timed)
+        one_run(src, rec, ["--no-report"] if src == ROOT / "src" else [])
     for _ in range(args.repeats):
         t = one_run(ROOT / "src", rec, ["--no-report"])
         fps["current"].append(t["frames_per_second"])
@@ -70,9 +72,15 @@ def main() -> int:
     print(f"`twistcap run`, {'stereo' if args.stereo else 'RGB-D'} two-arm recording, {args.frames} frames "
           f"640x480, fresh process per run (kernels from the on-disk cache), interleaved:")
     print(table(rows, ("code", "frames/s per run", "median", "ms per frame (last run)")))
-    print(f"\nratio current / baseline ({args.baseline}): {med['current'] / med['baseline']:.2f}")
+    # Runs next to each other share the machine's load, which moves by 2x over minutes here: the ratio of each
+    # pair is the steadier figure.
+    pairs = [c / b for c, b in zip(fps["current"], fps["baseline"])]
+    print(f"\nratio current / baseline ({args.baseline}): median of the per-pair ratios "
+          f"{statistics.median(pairs):.2f} (pairs {', '.join(f'{r:.2f}' for r in pairs)}); ratio of the medians "
+          f"{med['current'] / med['baseline']:.2f}")
     save("speed" + ("-stereo" if args.stereo else ""), {"fps": fps, "ratio": med["current"] / med["baseline"],
-                                                         "baseline": args.baseline, "timing": timing})
+                                                         "pair_ratios": pairs, "baseline": args.baseline,
+                                                         "timing": timing})
     return 0
 
 

@@ -119,6 +119,7 @@ def test_run_on_corrupt_frame_leaves_no_output(short_recording, tmp_path, capsys
     assert "missing.toml: config file not found" in _error_line(capsys)
 
 
+@pytest.mark.slow
 def test_batch_runs_each_and_reports_failures(short_recording, tmp_path, capsys):
     out = tmp_path / "out"
     missing = tmp_path / "missing_rec"

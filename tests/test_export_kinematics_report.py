@@ -97,12 +97,14 @@ def finished_run(marker_recording, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_c3d_export_fills_the_gap(finished_run):
     assert main(["export", str(finished_run), "--format", "c3d", "--fill-gaps", "12", "--lowpass", "6"]) == 0
     x, names, fps = read_c3d(finished_run / "markers.c3d")
     assert fps == 30.0 and "R_WRIST" in names and np.isfinite(x).all()  # the 10-frame gap filled
 
 
+@pytest.mark.slow
 def test_wide_csv_export(finished_run):
     assert main(["export", str(finished_run), "--format", "csv"]) == 0
     header = (finished_run / "markers_wide.csv").read_text().splitlines()[0]
@@ -110,6 +112,7 @@ def test_wide_csv_export(finished_run):
     assert (finished_run / "markers.csv").read_text().startswith("frame,time_s,marker")
 
 
+@pytest.mark.slow
 def test_report_page_from_the_command_line(finished_run, marker_recording):
     assert main(["report", str(finished_run), "--truth", str(marker_recording)]) == 0
     html = (finished_run / "report.html").read_text()
@@ -122,6 +125,7 @@ def test_export_of_a_folder_without_a_run_is_one_line(tmp_path, capsys):
     assert "markers.csv" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_bvh_export_follows_the_markers_and_the_twist(finished_run):
     out = finished_run
     assert main(["export", str(out), "--format", "bvh", "--fill-gaps", "12"]) == 0
@@ -143,6 +147,7 @@ def test_bvh_export_follows_the_markers_and_the_twist(finished_run):
     assert np.max(np.abs((roll - (twist - twist[0]))[ok][:10])) < 3.0  # while the forearm barely swings
 
 
+@pytest.mark.slow
 def test_mot_export_has_elbow_flexion_and_pronation(finished_run):
     out = finished_run
     assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12"]) == 0
@@ -160,6 +165,7 @@ def test_mot_export_has_elbow_flexion_and_pronation(finished_run):
     assert len(times) >= 0.9 * len(twist)
 
 
+@pytest.mark.slow
 def test_mot_lowpass_filters_pronation_like_the_markers(finished_run):
     out = finished_run
     assert main(["export", str(out), "--format", "mot", "--fill-gaps", "12", "--out", str(out / "raw.mot")]) == 0

@@ -68,6 +68,7 @@ def test_writer_refuses_non_empty_folder(tmp_path, rng):
     assert (tmp_path / "rec" / "x").read_text() == "keep"
 
 
+@pytest.mark.slow
 def test_memory_stays_flat_over_many_frames(tmp_path):
     # 10,000 frames of 64x48: 460 MB of decoded colour + points if anything kept them.
     cam = CameraModel(64, 48, 60.0, 60.0, 31.5, 23.5, depth_scale=1000.0)

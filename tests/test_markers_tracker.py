@@ -67,6 +67,7 @@ def test_window_grows_while_lost(marker_recording):
     assert lost[-1] == rec.camera.width * rec.camera.height  # ... and after full_search_after frames: everywhere
 
 
+@pytest.mark.slow
 def test_same_colour_on_both_arms_keeps_identities(crossing_recording):
     _, truth, pos, tracked = run_tracker(crossing_recording)
     centres = truth.marker_centres

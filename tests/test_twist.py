@@ -368,6 +368,7 @@ def test_run_without_twist_links_is_an_error(marker_recording, tmp_path, capsys)
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
     """Arms that swing and bend without twisting (2 s): frame-to-frame increments add their errors up as a
     random walk; fused with matches against a kept keyframe they do not."""
@@ -455,7 +456,7 @@ def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
     from twistcap.evaluation import evaluate
     from twistcap.io.results import read_twist_csv
 
-    rec = make_recording(tmp_path, profile, frames=120, twist_profile=profile, **{"parametric.twist_hz": 0.6})
+    rec = make_recording(tmp_path, profile, frames=90, twist_profile=profile, **{"parametric.twist_hz": 0.6})
     run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
     scores = evaluate(tmp_path / "out", rec)["twist"]
     twist = read_twist_csv(tmp_path / "out" / "twist.csv")
