@@ -58,12 +58,16 @@ class DepthFilter:
         self.recent = np.empty(self.memory)  # ring buffer of the last measurements ...
         self.seen = 0  # ... of which this many are filled
         self.second: deque = deque(maxlen=self.memory)  # |second differences| of consecutive measurements
+        self.last_dt = 1.0
 
     def update(self, z: float, dt: float = 1.0) -> float:
         """Filter a new measured distance ``z`` (metres) ``dt`` frames after the previous one; the estimate."""
-        if self.seen >= 2:
+        # The noise estimate uses evenly spaced triples only: across dropped frames a second difference also
+        # holds the motion's acceleration times the gap squared.
+        if self.seen >= 2 and abs(dt - 1.0) < 0.25 and abs(self.last_dt - 1.0) < 0.25:
             a, b = self.recent[(self.seen - 2) % self.memory], self.recent[(self.seen - 1) % self.memory]
             self.second.append(abs(z - 2.0 * b + a))
+        self.last_dt = dt
         self.recent[self.seen % self.memory] = z
         self.seen += 1
         r = MIN_SIGMA_M ** 2 if len(self.second) < 3 else \
