@@ -81,7 +81,6 @@ def test_a_batch_started_again_runs_only_what_is_missing_failed_or_changed(study
 
 
 def test_batch_against_a_scheduler_and_workers_started_as_processes(study, tmp_path):
-    config = load_config(study / "s0" / "markers.toml")
     bin_dir = Path(sys.executable).parent
     scheduler_file = tmp_path / "scheduler.json"
     scheduler = subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",

@@ -190,7 +190,7 @@ def _arm_motion(T=60, seed=0):
     t = np.linspace(0.0, 2.0, T)
     names = ["L_SHOULDER", "L_ELBOW", "L_WRIST", "R_SHOULDER", "R_ELBOW", "R_WRIST"]
     x = np.zeros((T, 6, 3))
-    palms, twist = {}, {}
+    palms = {}
     for k, side in enumerate((1.0, -1.0)):
         sh = np.stack([0.18 * side + 0.02 * np.sin(t), -0.2 + 0.01 * t, 1.3 + 0.03 * np.cos(t)], axis=1)
         up = _unit(np.stack([0.3 * side + 0.2 * np.sin(2 * t + k), np.ones(T), 0.2 * np.cos(t + rng.random())], 1))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from twistcap import InputError
-from twistcap.io import TUM_PRESETS, associate, open_recording, read_depth
+from twistcap.io import TUM_PRESETS, associate, open_recording
 
 from .conftest import shared_data
 

@@ -1,6 +1,5 @@
 """The twistcap recording layout: round trip, laziness and every bad input named in the issue."""
 
-import json
 import tracemalloc
 import warnings
 

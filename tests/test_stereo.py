@@ -132,7 +132,7 @@ def test_stereo_recording_bad_input(stereo_recording, tmp_path):
 def test_slanted_stereo_lucas_kanade_finds_the_true_disparity(stereo_recording):
     """The flow-end depth refinement: sub-pixel disparity on the forearms, kernel equal to its NumPy twin,
     better than SGBM's own disparity at the same points, and a variance that says which points are worse."""
-    from twistcap.flow import _coherence_kernels as CK, _hch_kernels as HK, _lk_kernels as LK
+    from twistcap.flow import _lk_kernels as LK
     from twistcap.flow import prepare_frame
     from twistcap.flow.lk import stereo_lk_reference
 

@@ -227,7 +227,7 @@ def cmd_demo(args) -> int:
     print(f"twistcap demo: {session['frames_processed']} frames of a synthetic subject (both forearms twisting, "
           f"R_WRIST hidden in frames 40-49) at {session['timing']['frames_per_second']} frames/s")
     print(format_evaluation(demo.evaluation))
-    print(f"\nresults: {demo.results}/ (markers.csv, twist.csv, palm.csv, session.json, eval.json"
+    print(f"\nresults: {demo.results}/ (markers.csv, twist.csv, palm.csv, flows.npz, session.json, eval.json"
           + (f", {demo.report.name}" if demo.report else "") + f"); the recording and its ground truth: "
           f"{demo.recording}/")
     return 0

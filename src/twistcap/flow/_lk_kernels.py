@@ -208,7 +208,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
             if gain:
                 # Photometric model: the template is the sampled window times a gain that varies linearly across
                 # the window, plus an offset (least squares on [s, s x, s y, 1], offsets scaled by the half size).
-                m00 = m01 = m02 = m03 = m11 = m12 = m13 = m22 = m23 = m33 = 0.0
+                m00 = m01 = m02 = m03 = m11 = m12 = m13 = m22 = m23 = 0.0
                 q0 = q1 = q2 = q3 = 0.0
                 for k in range(n):
                     c0 = s_vals[k]
