@@ -50,18 +50,47 @@ def prefetch(frames: Iterator[Frame], depth: int = 3) -> Iterator[Frame]:
         thread.join(timeout=5)  # never leave a decoder running into interpreter shutdown
 
 
+def read_in_parallel(recording: Recording, positions: range, workers: int) -> Iterator[Frame]:
+    """The frames at ``positions`` in order, each read by one of ``workers`` threads (a stereo frame's
+    rectification and matching take longer than the pipeline's own work, and OpenCV releases the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="twistcap-read") as pool:
+        pending: list = []
+        todo = iter(positions)
+        try:
+            for position in todo:
+                pending.append(pool.submit(recording.read, position))
+                if len(pending) >= 2 * workers:
+                    yield pending.pop(0).result()
+            while pending:
+                yield pending.pop(0).result()
+        finally:
+            for future in pending:
+                future.cancel()
+
+
 class DecodedFrames:
     """The frames of a recording, decoded ahead (:func:`prefetch`). The consumer's waiting is booked in
-    ``timer`` as ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds``."""
+    ``timer`` as ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds``. Stereo
+    recordings are read by two threads (their frames cost more to build than to process)."""
 
-    def __init__(self, recording: Recording, timer: StageTimer | None = None, *, start: int = 0) -> None:
+    def __init__(self, recording: Recording, timer: StageTimer | None = None, *, start: int = 0,
+                 readers: int | None = None) -> None:
         self.recording = recording
         self.timer = timer or StageTimer()
         self.start = start
+        self.readers = readers if readers is not None else (2 if recording.stereo_q is not None else 1)
         self.reader_seconds = 0.0
 
     def _read(self) -> Iterator[Frame]:
-        for position in range(self.start, len(self.recording)):
+        positions = range(self.start, len(self.recording))
+        if self.readers > 1:
+            t0 = time.perf_counter()
+            yield from read_in_parallel(self.recording, positions, self.readers)
+            self.reader_seconds = time.perf_counter() - t0  # wall time of the readers, not their sum
+            return
+        for position in positions:
             t0 = time.perf_counter()
             frame = self.recording.read(position)
             self.reader_seconds += time.perf_counter() - t0

@@ -5,6 +5,7 @@ rectified left camera; their colour is the rectified left image."""
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 import cv2
@@ -27,9 +28,15 @@ class StereoFrameBuilder:
 
         self.config = config or StereoConfig()
         self.rectifier = Rectifier.from_calibration(calib, alpha=self.config.alpha)
-        self.matcher = make_matcher(self.config)
+        self._local = threading.local()  # one matcher per thread: frames may be built by several readers
         self.camera = self.rectifier.camera
         self.q = self.rectifier.calib.Q
+
+    @property
+    def matcher(self):
+        if not hasattr(self._local, "matcher"):
+            self._local.matcher = make_matcher(self.config)
+        return self._local.matcher
 
     @property
     def image_size(self) -> tuple[int, int]:

@@ -84,10 +84,13 @@ class ReplaySource(Source):
         self.late = 0  # frames decoded after their due time (the source itself could not keep up)
 
     def _run(self) -> None:
-        from ..io.prefetch import prefetch
+        from ..io.prefetch import prefetch, read_in_parallel
 
         t0 = None
-        frames = prefetch(self.recording.frames(), depth=4)
+        rec = self.recording
+        # A stereo recording's frames take longer to build than one core gives them: two readers.
+        source = read_in_parallel(rec, range(len(rec)), 2) if rec.stereo_q is not None else rec.frames()
+        frames = prefetch(source, depth=4)
         try:
             for frame in frames:
                 if self._stop.is_set():
