@@ -101,35 +101,33 @@ def expand_recordings(items: Iterable[str | Path]) -> list[Path]:
 def completed(out: str | Path, config_hash: str) -> dict | None:
     """The session.json of a finished run in ``out`` made with the configuration ``config_hash``, else None."""
     out = Path(out)
-    try:
-        session = json.loads((out / "session.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    if session.get("config_hash") != config_hash or session.get("ended") != "complete":
+    session = _load_json(out / "session.json")
+    if session is None or session.get("config_hash") != config_hash or session.get("ended") != "complete":
         return None
     if not all((out / name).is_file() for name in RUN_OUTPUTS):
         return None
     return session
 
 
-def summary_figures(out: str | Path) -> dict:
-    """The figures batch.csv shows for one finished recording: twist and marker quality from session.json,
-    and the scores of eval.json where there is truth."""
-    out = Path(out)
-    figures: dict = {}
+def _load_json(path: Path) -> dict | None:
     try:
-        session = json.loads((out / "session.json").read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return figures
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def summary_figures(session: dict, evaluation: dict | None = None) -> dict:
+    """The figures batch.csv shows for one finished recording: twist and marker quality from its session.json,
+    and the scores of its eval.json where there is truth."""
+    figures: dict = {}
     quality = session.get("quality", {})
     tracked = [m.get("tracked_fraction", float("nan")) for m in quality.get("markers", {}).values()]
     if tracked:
         figures["markers_tracked_min"] = min(tracked)
     for link, q in quality.get("twist", {}).items():
         figures[f"{link}.estimated_fraction"] = q.get("estimated_fraction")
-    try:
-        evaluation = json.loads((out / "eval.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    if not evaluation:
         return figures
     rmse = [m.get("rmse_mm") for m in evaluation.get("markers", {}).values() if m.get("rmse_mm") is not None]
     if rmse:
@@ -153,14 +151,17 @@ def run_task(task: BatchTask, config: SessionConfig) -> BatchOutcome:
 
         recording = open_recording(task.recording, camera=task.camera, stereo=config.stereo)
         result = run(recording, config, task.out, twist=bool(config.twist_links), link_threads=task.link_threads)
+        evaluation = None
         if (Path(task.recording) / "truth" / "scene.npz").exists():
             from .evaluation import evaluate
             from .io.results import write_session
 
-            write_session(Path(task.out) / "eval.json", evaluate(task.out, task.recording))
+            evaluation = evaluate(task.out, task.recording)
+            write_session(Path(task.out) / "eval.json", evaluation)
         session = result.session
         return BatchOutcome(task.name, task.recording, "done", time.time() - started, session["frames_processed"],
-                            session["timing"]["frames_per_second"], session["ended"], summary_figures(task.out),
+                            session["timing"]["frames_per_second"], session["ended"],
+                            summary_figures(session, evaluation),
                             worker=worker, started=started, finished=time.time(), worker_rss_mb=_rss_mb(),
                             link_threads=task.link_threads)
     except TwistcapError as exc:
@@ -232,14 +233,14 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
     todo: list[BatchTask] = []
     # Several worker processes fill the cores themselves; one alone lets each link have a thread.
     if link_threads is None:
-        link_threads = in_process or not _have_dask() or (scheduler is None and workers == 1)
+        link_threads = in_process or not _installed("distributed") or (scheduler is None and workers == 1)
     for path in paths:
         task = BatchTask(str(path.resolve()), str((out / path.name).resolve()), camera, link_threads)
         session = None if force else completed(task.out, digest)
         if session is not None:
             outcomes[task.name] = BatchOutcome(task.name, task.recording, "skipped", 0.0, session["frames_processed"],
                                                session["timing"]["frames_per_second"], session["ended"],
-                                               summary_figures(task.out))
+                                               summary_figures(session, _load_json(Path(task.out) / "eval.json")))
         else:
             todo.append(task)
     dashboard = None
@@ -250,11 +251,11 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
             on_outcome(outcome)
 
     try:
-        if todo and not in_process and _have_dask():
+        if todo and not in_process and _installed("distributed"):
             dashboard = _run_on_dask(todo, config, workers, scheduler, record,
                                      lambda d: on_start and on_start(len(todo), len(paths) - len(todo), d))
         else:
-            if scheduler is not None and not _have_dask():
+            if scheduler is not None and not _installed("distributed"):
                 raise InputError("--scheduler needs Dask: pip install 'twistcap[batch]'")
             if on_start:
                 on_start(len(todo), len(paths) - len(todo), None)
@@ -266,19 +267,17 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
     return BatchReport(ordered, csv_path, time.perf_counter() - t0, dashboard)
 
 
-def _have_dask() -> bool:
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        return False
-    return True
+def _installed(module: str) -> bool:
+    from importlib.util import find_spec
+
+    return find_spec(module) is not None
 
 
 def _run_on_dask(todo: list[BatchTask], config: SessionConfig, workers: int, scheduler: str | None,
                  record: Callback, started: Callable[[str | None], None]) -> str | None:
     import logging
 
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, LocalCluster
 
     if workers < 1:
         raise InputError(f"workers: must be at least 1, got {workers}")
@@ -291,37 +290,38 @@ def _run_on_dask(todo: list[BatchTask], config: SessionConfig, workers: int, sch
             raise InputError(f"scheduler {scheduler}: cannot connect ({exc.__class__.__name__}: {exc})") from None
     else:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0" if _have_bokeh() else None, silence_logs=logging.ERROR)
+                               dashboard_address=":0" if _installed("bokeh") else None, silence_logs=logging.ERROR)
         client = Client(cluster)
-    with client:
-        dashboard = client.dashboard_link if (scheduler is not None or _have_bokeh()) else None
-        started(dashboard)
-        # Each recording is its own task; pure=False so that a re-run after a change on disk is not cached.
-        futures = [client.submit(run_task, task, config, key=f"twistcap-{i}-{task.name}", pure=False)
-                   for i, task in enumerate(todo)]
-        by_key = {f.key: t for f, t in zip(futures, todo)}
-        try:
-            for future in as_completed(futures):
-                try:
-                    record(future.result())
-                except Exception as exc:  # the worker died (killed, out of memory): the recording failed
-                    task = by_key[future.key]
-                    record(BatchOutcome(task.name, task.recording, "failed",
-                                        error=f"worker lost: {type(exc).__name__}: {exc}"))
-        finally:
-            for f in futures:
-                f.cancel()
-    if cluster is not None:
-        cluster.close()
-    return dashboard
-
-
-def _have_bokeh() -> bool:
     try:
-        import bokeh  # noqa: F401
-    except ImportError:
-        return False
-    return True
+        return _submit_all(client, todo, config, record, started, remote=scheduler is not None)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _submit_all(client, todo: list[BatchTask], config: SessionConfig, record: Callback,
+                started: Callable[[str | None], None], *, remote: bool) -> str | None:
+    from distributed import as_completed
+
+    dashboard = client.dashboard_link if (remote or _installed("bokeh")) else None
+    started(dashboard)
+    # Each recording is its own task; pure=False so that a re-run after a change on disk is not cached.
+    futures = [client.submit(run_task, task, config, key=f"twistcap-{i}-{task.name}", pure=False)
+               for i, task in enumerate(todo)]
+    by_key = {f.key: t for f, t in zip(futures, todo)}
+    try:
+        for future in as_completed(futures):
+            try:
+                record(future.result())
+            except Exception as exc:  # the worker died (killed, out of memory): the recording failed
+                task = by_key[future.key]
+                record(BatchOutcome(task.name, task.recording, "failed",
+                                    error=f"worker lost: {type(exc).__name__}: {exc}"))
+    finally:
+        for f in futures:
+            f.cancel()
+    return dashboard
 
 
 BASE_COLUMNS = ("recording", "status", "frames", "frames_per_second", "seconds", "ended", "path", "error")

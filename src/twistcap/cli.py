@@ -237,6 +237,7 @@ def cmd_batch(args) -> int:
     """Every recording into OUT/<recording name>/ (on Dask when installed); one failure does not stop the others."""
     from tqdm import tqdm
 
+    from ._stop import sigterm_as_interrupt
     from .batch import run_batch
     from .config import load_session_config
 
@@ -260,7 +261,7 @@ def cmd_batch(args) -> int:
         if outcome.status == "failed":
             (bar.write if bar is not None else print)(f"{outcome.name}: failed: {outcome.error}")
 
-    with _stop_batch():
+    with sigterm_as_interrupt():
         report = run_batch(args.recordings, config, args.out, workers=args.workers, scheduler=args.scheduler,
                            in_process=args.in_process, force=args.force, camera=args.camera, on_start=started,
                            on_outcome=finished)
@@ -273,29 +274,6 @@ def cmd_batch(args) -> int:
                          f"(see {report.csv_path})\n")
         return EXIT_INPUT
     return 0
-
-
-class _stop_batch:
-    """SIGTERM ends a batch like Ctrl-C: the finished recordings stay, batch.csv lists them."""
-
-    def __enter__(self):
-        import signal
-
-        def interrupt(signum, frame):
-            raise KeyboardInterrupt
-
-        try:
-            self._old = signal.signal(signal.SIGTERM, interrupt)
-        except ValueError:  # not the main thread
-            self._old = None
-        return self
-
-    def __exit__(self, *exc):
-        import signal
-
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
-        return False
 
 
 def cmd_live(args) -> int:

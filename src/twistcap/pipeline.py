@@ -245,7 +245,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     if out is not None:
         from .io.session_writer import SessionWriter
 
-        writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth, fps=recording.fps,
+        writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth,
                                flows_for=config.marker_names if save_flows else None)
     decoded = DecodedFrames(recording, timer)
     frames = iter(decoded)

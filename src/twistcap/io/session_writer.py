@@ -34,7 +34,7 @@ class SessionWriter:
     """
 
     def __init__(self, out: str | Path, *, twist: bool, flush: bool = False, smooth_markers: bool = False,
-                 fps: float = 30.0, flows_for: list[str] | None = None) -> None:
+                 flows_for: list[str] | None = None) -> None:
         self.out = Path(out)
         self.flows = None
         if flows_for is not None:

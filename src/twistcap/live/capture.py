@@ -51,7 +51,7 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
     timer = StageTimer()
     pipeline = Pipeline(config, source.camera, stereo_q=source.stereo_q, timer=timer, fps=source.fps)
     stats = SessionStats(config.marker_names, [link.name for link in config.twist_links] if pipeline.twist else [])
-    writer = SessionWriter(out, twist=pipeline.twist, flush=True, fps=source.fps, flows_for=config.marker_names)
+    writer = SessionWriter(out, twist=pipeline.twist, flush=True, flows_for=config.marker_names)
     recorder = None
     if record is not None and getattr(source, "recorder", None) is None:
         from .recorder import BackgroundRecorder

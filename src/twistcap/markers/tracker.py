@@ -46,6 +46,7 @@ class _State:
     depth: DepthFilter = field(default_factory=DepthFilter)
     time_s: float | None = None  # of the last detection
     steps: int = 1  # frame periods since the last frame processed (more than 1 when frames were dropped)
+    window: tuple = ()  # (u0, u1, v0, v1) searched in the current frame, set once per frame
 
     def refresh_bounds(self) -> None:
         self.bounds = range_bounds(self.center, self.half)
@@ -173,8 +174,8 @@ class MarkerTracker:
     def _group_blobs(self, frame: Frame, members: list[_State]) -> list[_Blob]:
         """Blobs in the union of the members' windows (overlapping windows merged, so no blob twice)."""
         if len(members) == 1:
-            return self._blobs(frame.color, self._window(members[0]), members)
-        rects = [list(self._window(s)) for s in members]
+            return self._blobs(frame.color, members[0].window, members)
+        rects = [list(s.window) for s in members]
         merged = True
         while merged and len(rects) > 1:
             merged = False
@@ -232,7 +233,7 @@ class MarkerTracker:
             if p is None:
                 cost[i] = big / 2  # never seen: takes a blob no tracked marker claims
                 continue
-            u0, u1, v0, v1 = self._window(s)
+            u0, u1, v0, v1 = s.window
             for j, b in enumerate(blobs):
                 if u0 <= b.u < u1 and v0 <= b.v < v1:
                     d = float(np.hypot(b.u - p[0], b.v - p[1]))
@@ -280,10 +281,9 @@ class MarkerTracker:
         # Live capture drops frames when it falls behind: predict across the real time step.
         steps = 1 if self._last_time is None else max(1, round((frame.time_s - self._last_time) * self.fps))
         self._last_time = frame.time_s
-        windows = {}
         for s in self.states:
             s.steps = steps
-            windows[id(s)] = self._window(s)
+            s.window = self._window(s)
         found: dict[int, _Blob] = {}
         for group in self.groups:
             members = [self.states[i] for i in group]
@@ -308,12 +308,12 @@ class MarkerTracker:
                         position = None  # same colour, wrong depth: not this marker
             if b is None or position is None or position[2] != position[2]:
                 self._mark_lost(s)
-                out.append(MarkerObservation(s.spec.name, _NAN3, _NAN2, 0, "lost", window=windows[id(s)]))
+                out.append(MarkerObservation(s.spec.name, _NAN3, _NAN2, 0, "lost", window=s.window))
                 continue
             filtered = self._filtered(s, position, frame.time_s)
             self._mark_found(s, b, position)
             out.append(MarkerObservation(s.spec.name, filtered, np.array([b.u, b.v]), b.area, "tracked", position,
-                                         windows[id(s)]))
+                                         s.window))
         if self.frames_seen == 0:
             missing = [s.spec.name for s in self.states if not s.seen]
             if missing:

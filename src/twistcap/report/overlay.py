@@ -57,6 +57,10 @@ def write_overlay(results: str | Path, *, recording=None, out: str | Path | None
         flows = read_flows(results / "flows.npz")
         windows = dict(zip(flows["window_frame"].tolist(), flows["windows"]))
     position_of = {int(n): k for k, n in enumerate(recording.frame_numbers)}
+    # Each link's row in twist.csv and in flows.npz by frame number, looked up once per frame.
+    twist_rows = {link: {int(f): i for i, f in enumerate(d["frame"])} for link, d in twist.items()}
+    flow_rows = {link: {int(f): k for k, f in enumerate(flows[f"{link}.frame"])}
+                 for link in twist if flows is not None and f"{link}.frame" in flows}
     out = Path(out) if out is not None else results / "overlay.mp4"
     sink = _open_sink(out, recording.camera.width, recording.camera.height, recording.fps, encoder)
     try:
@@ -70,8 +74,9 @@ def write_overlay(results: str | Path, *, recording=None, out: str | Path | None
                                          window=tuple(int(x) for x in win[k]) if win is not None and win[k, 0] >= 0
                                          else None)
                        for k, name in enumerate(names)]
-            estimates = [_estimate(link, d, int(number), flows) for link, d in twist.items()]
-            sink.write(draw_frame(frame.color, markers, [e for e in estimates if e is not None], recording.camera))
+            estimates = [_estimate(link, d, twist_rows[link][int(number)], flows, flow_rows.get(link, {}).get(int(number)))
+                         for link, d in twist.items() if int(number) in twist_rows[link]]
+            sink.write(draw_frame(frame.color, markers, estimates, recording.camera))
             if progress:
                 progress(t + 1, len(frames))
         sink.close()
@@ -81,20 +86,15 @@ def write_overlay(results: str | Path, *, recording=None, out: str | Path | None
     return sink.path
 
 
-def _estimate(link: str, d: dict, number: int, flows) -> SimpleNamespace | None:
-    rows = np.flatnonzero(d["frame"] == number)
-    if not len(rows):
-        return None
-    i = rows[0]
+def _estimate(link: str, d: dict, i: int, flows, k: int | None) -> SimpleNamespace:
+    """What draw_frame needs of link ``link`` at row ``i`` of its twist.csv rows and row ``k`` of its flows."""
     flow = kept = None
-    if flows is not None and f"{link}.frame" in flows:
-        where = np.flatnonzero(flows[f"{link}.frame"] == number)
-        if len(where):
-            a, b = flows[f"{link}.offsets"][where[0]], flows[f"{link}.offsets"][where[0] + 1]
-            start = flows[f"{link}.start"][a:b].astype(np.float64)
-            flow = SimpleNamespace(start=start, end=start + flows[f"{link}.delta"][a:b].astype(np.float64),
-                                   valid=np.ones(b - a, bool))
-            kept = flows[f"{link}.kept"][a:b]
+    if k is not None:
+        a, b = flows[f"{link}.offsets"][k], flows[f"{link}.offsets"][k + 1]
+        start = flows[f"{link}.start"][a:b].astype(np.float64)
+        flow = SimpleNamespace(start=start, end=start + flows[f"{link}.delta"][a:b].astype(np.float64),
+                               valid=np.ones(b - a, bool))
+        kept = flows[f"{link}.kept"][a:b]
     return SimpleNamespace(link=link, rate_deg=float(d["rate"][i]), twist_deg=float(d["twist"][i]), flow=flow,
                            kept=kept)
 

@@ -32,10 +32,11 @@ def viewer_data(results: Path, session: dict, truth=None) -> dict:
            "frame_numbers": frames.tolist(), "times": np.round(times, 4).tolist(), "links": links,
            "markers": _b64(data["positions"], "<f4"), "tracked": _b64(data["tracked"], "u1"),
            "palms": {}, "truth_palms": {}, "twist": {}, "flows": {}, "vertical": "-y"}
+    palms = {}
     if (results / "palm.csv").exists() and frames.size:
-        palms = read_palm_csv(results / "palm.csv", int(frames.max()) + 1)
+        palms = {link: R[frames] for link, R in read_palm_csv(results / "palm.csv", int(frames.max()) + 1).items()}
         for link, R in palms.items():
-            out["palms"][link] = _b64(R[frames], "<f4")
+            out["palms"][link] = _b64(R, "<f4")
     if (results / "twist.csv").exists():
         for link, d in read_twist_csv(results / "twist.csv").items():
             pos = np.searchsorted(frames, d["frame"])
@@ -45,13 +46,12 @@ def viewer_data(results: Path, session: dict, truth=None) -> dict:
             rate = np.full(T, np.nan)
             rate[pos[ok]] = d["rate"][ok]
             out["twist"][link] = {"twist": _b64(twist, "<f4"), "rate": _b64(rate, "<f4")}
-            if truth is not None and link in truth.twist_increments_deg and link in out["palms"]:
+            if truth is not None and link in truth.twist_increments_deg and link in palms:
                 inc = truth.twist_increments_deg[link]
                 cum = np.cumsum(np.nan_to_num(inc))
                 fr = np.clip(frames, 0, len(cum) - 1)
                 true_twist = cum[fr] - cum[fr[0]]
-                R = read_palm_csv(results / "palm.csv", int(frames.max()) + 1)[link][frames]
-                out["truth_palms"][link] = _b64(_turn_about_x(R, np.radians(true_twist - twist)), "<f4")
+                out["truth_palms"][link] = _b64(_turn_about_x(palms[link], np.radians(true_twist - twist)), "<f4")
     if (results / "flows.npz").exists():
         from ..io.flows import read_flows
 
