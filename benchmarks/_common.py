@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sys
@@ -15,19 +14,12 @@ SHARED = Path(os.environ.get("TWISTCAP_SHARED_DATA", ROOT.parent / "shared" / "d
 
 
 def recording(name: str, **overrides) -> Path:
-    """A synthetic recording rendered once per distinct configuration (cached under bench_out/)."""
-    from twistcap.synth.config import load_synth_config
-    from twistcap.synth import synthesize
+    """A synthetic recording rendered once per distinct configuration (cached under bench_out/recordings)."""
+    from twistcap.synth.cache import cached_recording
 
-    # The key covers the overrides and the renderer's source, so a change to either renders anew.
-    import twistcap.synth as synth_pkg
-
-    sources = b"".join(p.read_bytes() for p in sorted(Path(synth_pkg.__file__).parent.glob("*.py")))
-    key = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode() + sources).hexdigest()[:10]
-    path = OUT / "recordings" / f"{name}-{key}"
-    if not (path / "truth" / "scene.npz").exists():
-        t0 = time.perf_counter()
-        synthesize(path, load_synth_config(None, **overrides), overwrite=True)
+    t0 = time.perf_counter()
+    path = cached_recording(OUT / "recordings", name, **overrides)
+    if time.perf_counter() - t0 > 1.0:
         print(f"  rendered {path.name} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return path
 

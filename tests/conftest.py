@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 
 from twistcap.synth.config import load_synth_config
 from twistcap.synth import synthesize
+from twistcap.synth.cache import cached_recording
 
 SHARED_DATA = Path(os.environ.get("TWISTCAP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
@@ -22,9 +24,27 @@ def shared_data(*parts: str) -> Path:
     return path
 
 
-def make_recording(root: Path, name: str, **overrides) -> Path:
+_RENDERS: Path | None = None  # pytest's cache folder for rendered scenes (None: caching is off)
+
+
+def pytest_configure(config) -> None:
+    global _RENDERS
+    cache = getattr(config, "cache", None)  # absent with -p no:cacheprovider
+    _RENDERS = cache.mkdir("twistcap-renders") if cache is not None else None
+
+
+def make_recording(root: Path, name: str, *, cached: bool = True, **overrides) -> Path:
+    """``root/name``: a synthetic recording of ``load_synth_config(None, **overrides)``.
+
+    Rendered once per configuration and renderer source and kept in pytest's cache (``pytest --cache-clear``
+    empties it); each test gets a copy of its own, so a test may damage its files. ``cached=False`` renders
+    afresh (the renderer's own tests).
+    """
     out = root / name
-    synthesize(out, load_synth_config(None, **overrides))
+    if cached and _RENDERS is not None:
+        shutil.copytree(cached_recording(_RENDERS, "scene", **overrides), out)
+    else:
+        synthesize(out, load_synth_config(None, **overrides))
     return out
 
 

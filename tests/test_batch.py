@@ -68,7 +68,7 @@ def test_a_batch_started_again_runs_only_what_is_missing_failed_or_changed(study
     assert [o.status for o in first.outcomes] == ["done", "done"]
     stamp = (out / "s0" / "session.json").stat().st_mtime_ns
 
-    second = run_batch(sorted(study.iterdir()), config, out, workers=2)
+    second = run_batch(sorted(study.iterdir()), config, out, in_process=True)  # what is skipped: not Dask's job
     assert [o.status for o in second.outcomes] == ["skipped", "skipped", "done", "failed"]
     assert (out / "s0" / "session.json").stat().st_mtime_ns == stamp
     assert rows(out / "batch.csv")["s0"]["status"] == "skipped"
@@ -113,8 +113,9 @@ def test_recordings_from_a_glob_or_a_list_file(study, tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--scheduler", "tcp://127.0.0.1:1"], "cannot connect"),
+    (["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "0.5"], "cannot connect"),
     (["--workers", "0"], "workers: must be at least 1"),
+    (["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "0"], "connect timeout: must be positive"),
 ])
 def test_bad_batch_input_is_one_line_and_exit_2(study, tmp_path, capsys, argv, message):
     code = main(["batch", str(study / "s0"), "--config", str(study / "s0" / "markers.toml"),

@@ -205,13 +205,14 @@ def test_no_realsense_connected_is_one_line_and_exit_2(replay_recording, tmp_pat
     assert "no RealSense device connected" in capsys.readouterr().err
 
 
-def test_realsense_live_path_and_its_recording_read_back_by_run(replay_recording, tmp_path):
+def test_realsense_live_path_and_its_recording_read_back_by_run(tmp_path):
     from twistcap.calib.camera import points_to_depth
     from twistcap.io.realsense import SoftwareCamera
     from twistcap.live import RealSenseSource
 
-    recording = open_recording(replay_recording)
-    config = load_config(replay_recording / "markers.toml")
+    source_folder = make_recording(tmp_path, "rec", frames=20)
+    recording = open_recording(source_folder)
+    config = load_config(source_folder / "markers.toml")
     camera = SoftwareCamera(recording.camera, recording.fps)
     bag = tmp_path / "capture.db3"
     source = RealSenseSource(device=camera.device, width=None, height=None, fps=None, record=bag)
@@ -231,7 +232,7 @@ def test_realsense_live_path_and_its_recording_read_back_by_run(replay_recording
     threading.Thread(target=lambda: (feeder.join(), time.sleep(1.0), stop.set())).start()
     live = capture(source, config, tmp_path / "live", stop=stop)
     feeder.join()
-    assert live.session["live"]["frames_captured"] == len(frames)
+    assert live.session["live"]["frames_captured"] == len(frames)  # frames lost in the driver count too
     _, _, _, data = read_markers_csv(tmp_path / "live" / "markers.csv")
     assert data["tracked"].mean() > 0.95
     assert bag.exists()

@@ -67,6 +67,19 @@ def test_window_grows_while_lost(marker_recording):
     assert lost[-1] == rec.camera.width * rec.camera.height  # ... and after full_search_after frames: everywhere
 
 
+@pytest.mark.parametrize("gap", [4, 10, 14])  # frames 0..14: R_WRIST hides from 15
+def test_frames_dropped_right_after_the_first_keep_every_marker(marker_recording, gap):
+    """Live capture may drop several frames straight after the first, before any velocity is known: the
+    window allows for the motion of the frames dropped, so no marker is lost there."""
+    rec, truth = open_recording(marker_recording), SynthTruth(marker_recording)
+    tracker = MarkerTracker(load_session_config(marker_recording / "markers.toml"), rec.camera)
+    for f in (0, gap, 2 * gap)[: 1 + 14 // gap]:
+        observed = tracker.update(rec.read(f))
+        assert all(o.tracked for o in observed), (f, [o.name for o in observed if not o.tracked])
+        got = np.array([o.position for o in observed])
+        assert np.abs(got - truth.marker_centres[f]).max() < 0.01
+
+
 @pytest.mark.slow
 def test_same_colour_on_both_arms_keeps_identities(crossing_recording):
     _, truth, pos, tracked = run_tracker(crossing_recording)

@@ -16,13 +16,27 @@ from .conftest import make_recording, shared_data
 
 
 def test_same_seed_same_recording(tmp_path):
-    a = make_recording(tmp_path, "a", frames=2, seed=7)
-    b = make_recording(tmp_path, "b", frames=2, seed=7)
-    c = make_recording(tmp_path, "c", frames=2, seed=8)
+    a = make_recording(tmp_path, "a", cached=False, frames=2, seed=7)
+    b = make_recording(tmp_path, "b", cached=False, frames=2, seed=7)
+    c = make_recording(tmp_path, "c", cached=False, frames=2, seed=8)
     fa, fb, fc = (open_recording(p).read(1) for p in (a, b, c))
     assert np.array_equal(fa.color, fb.color)
     np.testing.assert_array_equal(fa.points, fb.points)
     assert not np.array_equal(fa.color, fc.color)
+
+
+def test_the_render_cache_keeps_one_render_per_configuration(tmp_path):
+    from twistcap.synth.cache import cached_recording
+
+    a = cached_recording(tmp_path, "s", frames=2, seed=7)
+    stamp = (a / "color" / "000000.png").stat().st_mtime_ns
+    assert cached_recording(tmp_path, "s", frames=2, seed=7) == a  # served, not rendered again
+    assert (a / "color" / "000000.png").stat().st_mtime_ns == stamp
+    b = cached_recording(tmp_path, "s", frames=2, seed=8)
+    assert b != a and not np.array_equal(open_recording(a).read(0).color, open_recording(b).read(0).color)
+    fresh = make_recording(tmp_path, "fresh", cached=False, frames=2, seed=7)
+    np.testing.assert_array_equal(open_recording(a).read(1).points, open_recording(fresh).read(1).points)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([a.name, b.name, "fresh"])  # no scratch left
 
 
 def test_marker_pixels_centroid_lies_within_radius_of_true_centre(short_recording):
@@ -84,7 +98,7 @@ def test_markers_sit_on_the_skin_outside_the_limb(short_recording):
 
 
 def test_hidden_marker_and_sensor_effects(tmp_path):
-    path = make_recording(tmp_path, "hide", frames=8, hide=[{"marker": "L_WRIST", "start": 2, "stop": 5}],
+    path = make_recording(tmp_path, "hide", cached=False, frames=8, hide=[{"marker": "L_WRIST", "start": 2, "stop": 5}],
                           **{"sensor.gain_amplitude": 0.3})
     truth = SynthTruth(path)
     k = truth.marker_names.index("L_WRIST")
@@ -116,7 +130,7 @@ def _neighbour_correlation(err: np.ndarray, region: np.ndarray) -> float:
 @pytest.mark.parametrize("sigma_px, low, high", [(0.0, -0.1, 0.1), (1.5, 0.8, 0.95)])
 def test_depth_noise_correlation_keeps_sigma(tmp_path, sigma_px, low, high):
     # Window-matching sensors share errors between neighbouring pixels: the same sigma_z = k z^2 either way.
-    path = make_recording(tmp_path, "corr", frames=2, **{"sensor.depth_noise_correlation_px": sigma_px})
+    path = make_recording(tmp_path, "corr", cached=False, frames=2, **{"sensor.depth_noise_correlation_px": sigma_px})
     truth = SynthTruth(path)
     frame = open_recording(path).read(1)
     wall = truth.labels(1) == truth.primitive_names.index("wall") + 1
@@ -150,7 +164,7 @@ def test_csv_motion_reproduces_twist(tmp_path):
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    out = make_recording(tmp_path, "csv", frames=20, motion="csv", motion_file=str(path))
+    out = make_recording(tmp_path, "csv", cached=False, frames=20, motion="csv", motion_file=str(path))
     truth = SynthTruth(out)
     np.testing.assert_allclose(truth.twist_deg("R_FOREARM"), twist, atol=1e-6)
     assert "L_WRIST" not in truth.marker_names  # only the arm given in the CSV is rendered

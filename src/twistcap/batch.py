@@ -201,8 +201,8 @@ Callback = Callable[[BatchOutcome], None]
 
 
 def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str | Path, *, workers: int = 2,
-              scheduler: str | None = None, in_process: bool = False, force: bool = False, camera: str | None = None,
-              link_threads: bool | None = None, on_start: Callable[[int, int, str | None], None] | None = None,
+              scheduler: str | None = None, connect_timeout_s: float = 10.0, in_process: bool = False,
+              force: bool = False, camera: str | None = None, link_threads: bool | None = None, on_start: Callable[[int, int, str | None], None] | None = None,
               on_outcome: Callback | None = None) -> BatchReport:
     """Run every recording into ``out/<name>/`` and write ``out/batch.csv``.
 
@@ -212,6 +212,8 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
         Worker processes of the local Dask cluster (one thread each: the pipeline uses its cores itself).
     scheduler
         Address of a running Dask scheduler (``tcp://host:8786``) instead of a local cluster.
+    connect_timeout_s
+        How long to keep trying to reach ``scheduler`` before giving up with an error.
     in_process
         Run the recordings here, one after another (also what happens when Dask is not installed).
     force
@@ -252,7 +254,7 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
 
     try:
         if todo and not in_process and _installed("distributed"):
-            dashboard = _run_on_dask(todo, config, workers, scheduler, record,
+            dashboard = _run_on_dask(todo, config, workers, scheduler, connect_timeout_s, record,
                                      lambda d: on_start and on_start(len(todo), len(paths) - len(todo), d))
         else:
             if scheduler is not None and not _installed("distributed"):
@@ -274,18 +276,20 @@ def _installed(module: str) -> bool:
 
 
 def _run_on_dask(todo: list[BatchTask], config: SessionConfig, workers: int, scheduler: str | None,
-                 record: Callback, started: Callable[[str | None], None]) -> str | None:
+                 connect_timeout_s: float, record: Callback, started: Callable[[str | None], None]) -> str | None:
     import logging
 
     from distributed import Client, LocalCluster
 
     if workers < 1:
         raise InputError(f"workers: must be at least 1, got {workers}")
+    if not connect_timeout_s > 0:
+        raise InputError(f"connect timeout: must be positive, got {connect_timeout_s}")
     cluster = None
     logging.getLogger("distributed").setLevel(logging.ERROR)
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout="5s")
+            client = Client(scheduler, timeout=f"{connect_timeout_s}s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"scheduler {scheduler}: cannot connect ({exc.__class__.__name__}: {exc})") from None
     else:

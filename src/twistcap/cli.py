@@ -263,7 +263,7 @@ def cmd_batch(args) -> int:
 
     with sigterm_as_interrupt():
         report = run_batch(args.recordings, config, args.out, workers=args.workers, scheduler=args.scheduler,
-                           in_process=args.in_process, force=args.force, camera=args.camera, on_start=started,
+                           connect_timeout_s=args.connect_timeout, in_process=args.in_process, force=args.force, camera=args.camera, on_start=started,
                            on_outcome=finished)
     if bar is not None:
         bar.close()
@@ -431,6 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--twist-method", choices=["fit", "vote"])
     p.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to keep trying to reach --scheduler (default 10)")
     p.add_argument("--in-process", action="store_true", help="no Dask: one recording after another in this process")
     p.add_argument("--force", action="store_true", help="run every recording, even those already complete")
     p.set_defaults(func=cmd_batch)

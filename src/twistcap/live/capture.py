@@ -114,9 +114,11 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
         view.close()
     elapsed = time.monotonic() - (first_frame_at or started)
     processed = stats.frames
-    live = {"source": source.describe(), "ended": ended, "frames_captured": slot.delivered,
-            "frames_processed": processed, "frames_dropped": slot.delivered - processed,
-            "dropped_fraction": round((slot.delivered - processed) / slot.delivered, 4) if slot.delivered else 0.0,
+    captured = slot.delivered + source.missed  # a camera's frames lost before they reached us count too
+    live = {"source": source.describe(), "ended": ended, "frames_captured": captured,
+            "frames_processed": processed, "frames_dropped": captured - processed,
+            "frames_lost_by_driver": source.missed,
+            "dropped_fraction": round((captured - processed) / captured, 4) if captured else 0.0,
             "achieved_fps": round(processed / elapsed, 2) if elapsed > 0 else 0.0,
             "latency_ms": _latency(latencies)}
     recorded = None

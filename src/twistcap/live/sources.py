@@ -32,6 +32,7 @@ class Source:
         self.started = threading.Event()  # set when the capture thread runs
         self.error: Exception | None = None
         self.captured = 0
+        self.missed = 0  # frames the camera numbered that never reached us (lost in its driver's queue)
         self._slot: LatestSlot | None = None
         self._tap: Tap | None = None
 
@@ -223,13 +224,16 @@ class RealSenseSource(Source):
         from ..calib.camera import depth_to_points
 
         self.streams.start()
-        t0 = None
+        t0 = last = None
         while not self._stop.is_set():
             pair = self.streams.next_pair(timeout_s=0.2)
             if pair is None:
                 continue
             if t0 is None:
                 t0 = pair.timestamp_ms
+            elif pair.number > last + 1:  # the driver's queue overflowed, or a frame lost its depth
+                self.missed += pair.number - last - 1
+            last = pair.number
             self._deliver(Frame(pair.number, (pair.timestamp_ms - t0) / 1000.0, pair.color,
                                 depth_to_points(pair.depth, self.camera)))
 

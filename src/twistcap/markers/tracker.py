@@ -37,6 +37,7 @@ class _State:
     center0: np.ndarray
     uv: np.ndarray | None = None
     vel: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    vel_known: bool = False  # False until two detections in a row have given a velocity
     pos: np.ndarray | None = None
     vel3: np.ndarray = field(default_factory=lambda: np.zeros(3))
     radius_px: float = 8.0
@@ -143,6 +144,8 @@ class MarkerTracker:
         speed = (abs(s.vel[0]) + abs(s.vel[1])) * s.steps
         half = tc.window_radius_factor * s.radius_px + tc.speed_factor * speed + tc.window_margin_px
         half += s.lost * (tc.lost_growth_px + speed)
+        if not s.vel_known:  # just (re)acquired, motion unknown: frames dropped since count like lost ones
+            half += (s.steps - 1) * tc.lost_growth_px
         u, v = p
         return (max(0, int(u - half)), min(W, int(u + half) + 1), max(0, int(v - half)), min(H, int(v + half) + 1))
 
@@ -380,9 +383,10 @@ class MarkerTracker:
         tc = self.tc
         meas = np.array([b.u, b.v])
         if s.uv is None or s.lost > 0:
-            s.uv, s.vel = meas, np.zeros(2)
+            s.uv, s.vel, s.vel_known = meas, np.zeros(2), False
             s.pos, s.vel3 = position, np.zeros(3)
         else:
+            s.vel_known = True
             # alpha-beta filter on (u, v, x, y, z) at once: one small array op instead of many
             state = np.concatenate([s.uv, s.pos])
             vel = np.concatenate([s.vel, s.vel3])

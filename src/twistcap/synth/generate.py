@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -100,8 +102,10 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
         writer_ctx = StereoRecordingWriter(out, camera, motion.fps, overwrite=overwrite, config=config)
     else:
         writer_ctx = RecordingWriter(out, camera, motion.fps, overwrite=overwrite)
-    with writer_ctx as writer:
+    # PNG encoding (OpenCV, without the GIL) runs on a thread of its own while the next frame renders.
+    with writer_ctx as writer, ThreadPoolExecutor(1, thread_name_prefix="twistcap-synth-write") as encoder:
         truth = TruthWriter(writer.root / "truth", scene, images=config.write_truth_images)
+        pending: deque = deque()
         for t in range(T):
             t0 = time.perf_counter()
             prims, owners = scene.primitives(t)
@@ -110,13 +114,17 @@ def synthesize(out: str | Path, config, *, overwrite: bool = False,
             color = noisy_color(result.color, gain, config.sensor, rng, bank)
             render_s += time.perf_counter() - t0
             if config.stereo:
-                writer.add_stereo(t, color, scene, rays, gain, rng)
+                writer.add_stereo(t, color, scene, rays, gain, rng)  # draws from rng: stays in this thread
             else:
                 depth = metres_to_units(noisy_depth(result.depth, config.sensor, rng, bank), camera.depth_scale)
-                writer.add(t, color, depth)
-            truth.add(t, result, prims, owners)
+                pending.append(encoder.submit(writer.add, t, color, depth))
+            pending.append(encoder.submit(truth.add, t, result, prims, owners))
+            while len(pending) > 2:  # at most a frame ahead: memory stays flat
+                pending.popleft().result()
             if progress:
                 progress(t + 1, T)
+        for job in pending:
+            job.result()
         truth.finish()
         (writer.root / "markers.toml").write_text(
             "# Tracking configuration for this synthetic scene (written by twistcap synth)\n"

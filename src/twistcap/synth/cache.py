@@ -1,0 +1,51 @@
+"""Synthetic recordings rendered once per distinct configuration and kept in a cache folder.
+
+Rendering is slower than processing (about 0.1 s a frame), and tests and benchmarks ask for the same scenes
+again and again. The cache key covers the configuration overrides and the source of every module the
+renderer's output depends on, so a change to either renders anew.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+# What a render depends on, relative to the package: the renderer, the geometry and camera model it uses,
+# the image and recording writers, the configuration loader, and the C3D reader and gap filler of C3D motion.
+_SOURCES = ("synth/*.py", "geometry.py", "types.py", "_configload.py", "calib/camera.py", "io/images.py",
+            "io/twistcap_layout.py", "export/formats.py", "kinematics/*.py")
+
+
+def render_key(overrides: dict) -> str:
+    """A short hash of the overrides and of the renderer's source."""
+    package = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode())
+    for pattern in _SOURCES:
+        for path in sorted(package.glob(pattern)):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+def cached_recording(cache: str | os.PathLike, name: str, **overrides) -> Path:
+    """The recording ``load_synth_config(None, **overrides)`` renders, from ``cache`` when it holds it.
+
+    Safe when several processes ask at once: each renders under a name of its own and the first to finish
+    publishes it with a rename.
+    """
+    from . import synthesize
+    from .config import load_synth_config
+
+    path = Path(cache) / f"{name}-{render_key(overrides)}"
+    if (path / "truth" / "synth.json").exists():
+        return path
+    scratch = path.with_name(f"{path.name}.{uuid.uuid4().hex[:8]}")
+    synthesize(scratch, load_synth_config(None, **overrides))
+    try:
+        os.rename(scratch, path)
+    except OSError:  # another process published it first
+        shutil.rmtree(scratch, ignore_errors=True)
+    return path
