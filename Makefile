@@ -16,7 +16,7 @@ demo: $(BIN)/.installed
 	$(BIN)/twistcap demo $(DEMO)
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist worksteal
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/run_all.py

@@ -48,6 +48,11 @@ def make_recording(root: Path, name: str, *, cached: bool = True, **overrides) -
     return out
 
 
+# Half-size frames (same scene and field of view): markers still to about 1 mm, but the sleeve's texture is too
+# coarse for the twist (NaN). For tests of plumbing (live, signals, recording), not of accuracy; 3-4x faster.
+HALF_SIZE = {"width": 320, "height": 240, "focal_px": 262.5}
+
+
 @pytest.fixture(scope="session")
 def short_recording(tmp_path_factory) -> Path:
     """12 frames of the default scene (noise on), 640x480."""

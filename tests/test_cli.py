@@ -124,7 +124,7 @@ def test_batch_runs_each_and_reports_failures(short_recording, tmp_path, capsys)
     out = tmp_path / "out"
     missing = tmp_path / "missing_rec"
     code = main(["batch", str(short_recording), str(missing), "--config", str(short_recording / "markers.toml"),
-                 "--out", str(out)])
+                 "--out", str(out), "--in-process"])  # the Dask paths: tests/test_batch.py
     assert code == 2
     text = capsys.readouterr()
     assert "missing_rec" in text.out and "failed: " in text.out and "1 of 2 recordings failed" in text.err

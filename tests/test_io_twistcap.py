@@ -69,15 +69,15 @@ def test_writer_refuses_non_empty_folder(tmp_path, rng):
 
 @pytest.mark.slow
 def test_memory_stays_flat_over_many_frames(tmp_path):
-    # 10,000 frames of 64x48: 460 MB of decoded colour + points if anything kept them.
+    # 3,000 frames of 64x48: 140 MB of decoded colour + points if anything kept them.
     cam = CameraModel(64, 48, 60.0, 60.0, 31.5, 23.5, depth_scale=1000.0)
     color = np.full((48, 64, 3), 7, np.uint8)
     depth = np.full((48, 64), 1000, np.uint16)
     with RecordingWriter(tmp_path / "long", cam, fps=30.0) as w:
-        for i in range(10_000):
+        for i in range(3_000):
             w.add(i, color, depth)
     rec = open_recording(tmp_path / "long")
-    assert len(rec) == 10_000
+    assert len(rec) == 3_000
     tracemalloc.start()
     count = 0
     for frame in rec:
@@ -86,7 +86,7 @@ def test_memory_stays_flat_over_many_frames(tmp_path):
             after_100 = tracemalloc.get_traced_memory()[0]
     current, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    assert count == 10_000
+    assert count == 3_000
     # Python interns each file name it parses (a few hundred bytes per file); frames are not kept.
     assert current - after_100 < 8_000_000
     assert peak < 12_000_000

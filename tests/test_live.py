@@ -23,21 +23,21 @@ from twistcap.live import LatestSlot, ReplaySource, capture
 from twistcap.live.slot import Captured
 from twistcap.io.results import read_markers_csv
 
-from .conftest import make_recording
+from .conftest import HALF_SIZE, make_recording
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def replay_recording(tmp_path_factory) -> Path:
-    """40 frames of the default two-arm scene."""
-    return make_recording(tmp_path_factory.mktemp("live"), "rec", frames=40)
+    """40 frames of the default two-arm scene, half size."""
+    return make_recording(tmp_path_factory.mktemp("live"), "rec", frames=40, **HALF_SIZE)
 
 
 @pytest.fixture(scope="module")
 def long_recording(tmp_path_factory) -> Path:
-    """90 frames (3 s): long enough to be stopped half-way."""
-    return make_recording(tmp_path_factory.mktemp("live"), "long", frames=90)
+    """180 half-size frames (6 s): long enough to be stopped half-way."""
+    return make_recording(tmp_path_factory.mktemp("live"), "long", frames=180, **HALF_SIZE)
 
 
 def test_the_slot_keeps_the_newest_frame_and_counts_the_ones_it_replaced():
@@ -73,10 +73,10 @@ def test_a_slow_pipeline_drops_frames_and_keeps_the_cameras_frame_numbers(replay
 
 def test_replay_keeps_up_when_the_pipeline_does_and_records_what_it_captured(replay_recording, tmp_path):
     config = load_config(replay_recording / "markers.toml")
-    result = capture(ReplaySource(open_recording(replay_recording), speed=0.25), config, tmp_path / "out",
+    result = capture(ReplaySource(open_recording(replay_recording), speed=0.5), config, tmp_path / "out",
                      record=tmp_path / "copy")
     live = result.session["live"]
-    assert live["frames_dropped"] <= 4  # a quarter of real time: room to spare even on a busy machine
+    assert live["frames_dropped"] <= 4  # half real time, half-size frames: room to spare on a busy machine
     assert live["latency_ms"]["median"] < 250
     assert live["recording"]["frames"] == 40
     copy = open_recording(tmp_path / "copy")
@@ -92,13 +92,13 @@ def _rows(path: Path) -> list[dict]:
 
 
 def _wait_for_rows(out: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    """Until the run is under way (its temporary row files exist), and then a second more."""
+    """Until the run is under way (its temporary row files exist), and then half a second more."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise AssertionError(proc.stderr.read())
         if out.exists() and list(out.glob("twist.csv.*.tmp")):
-            time.sleep(1.0)
+            time.sleep(0.5)
             return
         time.sleep(0.05)
     raise AssertionError("no rows appeared")
@@ -119,7 +119,7 @@ def test_a_signal_mid_capture_keeps_every_processed_frame(long_recording, tmp_pa
     session = json.loads((out / "session.json").read_text())
     assert session["ended"] == "stopped"
     processed = session["frames_processed"]
-    assert 0 < processed < 90
+    assert 0 < processed < 180
     for name in ("markers.csv", "twist.csv", "palm.csv"):
         rows = _rows(out / name)
         assert len({r["frame"] for r in rows}) == processed, name
@@ -144,7 +144,7 @@ def stereo_videos(tmp_path_factory):
     from twistcap.io.images import read_color
 
     root = tmp_path_factory.mktemp("videos")
-    rec = make_recording(root, "stereo", frames=20, stereo=True)
+    rec = make_recording(root, "stereo", frames=20, stereo=True)  # full size: half-size stereo reads depth 2x coarser
     lefts = [read_color(p) for p in sorted((rec / "left").glob("*.png"))]
     rights = [read_color(p) for p in sorted((rec / "right").glob("*.png"))]
     return {"recording": rec, "left": _video(root / "left.avi", lefts, 30.0),
@@ -210,7 +210,7 @@ def test_realsense_live_path_and_its_recording_read_back_by_run(tmp_path):
     from twistcap.io.realsense import SoftwareCamera
     from twistcap.live import RealSenseSource
 
-    source_folder = make_recording(tmp_path, "rec", frames=20)
+    source_folder = make_recording(tmp_path, "rec", frames=20, **HALF_SIZE)
     recording = open_recording(source_folder)
     config = load_config(source_folder / "markers.toml")
     camera = SoftwareCamera(recording.camera, recording.fps)
@@ -237,9 +237,34 @@ def test_realsense_live_path_and_its_recording_read_back_by_run(tmp_path):
     assert data["tracked"].mean() > 0.95
     assert bag.exists()
 
-    played = open_recording(bag)  # the layout run reads: rs.recorder's file, played back frame by frame
+    # The layout run reads: rs.recorder's file, played back frame by frame. librealsense's playback may lose a
+    # frame on a busy machine (librealsense#6887; the file holds them all): open again, up to three times.
+    for _ in range(3):
+        played = open_recording(bag)
+        if len(played) == len(frames):
+            break
     assert played.kind == "realsense" and len(played) == len(frames)
     assert played.camera.fx == pytest.approx(recording.camera.fx)
+    np.testing.assert_array_equal(played.read(12).color, played.read(12).color)  # a frame re-read is that frame
+    assert not np.array_equal(played.read(12).color, played.read(3).color)  # ... after going back, too
+    left_open = subprocess.run([sys.executable, "-c", f"import twistcap; twistcap.open_recording({str(bag)!r}).read(5)"],
+                               capture_output=True, text=True)
+    assert left_open.returncode == 0, left_open.stderr  # a playback left open at exit used to abort Python
     from_bag = run(played, config, tmp_path / "from_bag")
     from_folder = run(recording, config, tmp_path / "from_folder")
     np.testing.assert_allclose(from_bag.markers, from_folder.markers, atol=1e-4, equal_nan=True)  # 0.1 mm
+
+
+def test_the_warm_up_renders_its_example_once_into_the_users_cache(tmp_path, monkeypatch):
+    from twistcap import _warmup
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(_warmup, "_done", set())
+    assert _warmup.warm_up() > 0
+    (example,) = (tmp_path / "twistcap" / "warmup").iterdir()
+    stamp = (example / "color" / "000000.png").stat().st_mtime_ns
+    assert _warmup.warm_up() == 0.0  # once per process
+    _warmup._done.clear()  # a new process: the example is read from the cache, not rendered again
+    _warmup.warm_up()
+    assert list((tmp_path / "twistcap" / "warmup").iterdir()) == [example]
+    assert (example / "color" / "000000.png").stat().st_mtime_ns == stamp

@@ -11,25 +11,37 @@ _done: set[bool] = set()
 
 
 def warm_up(stereo: bool = False) -> float:
-    """Run the pipeline once over three frames of the built-in example (a stereo pair when ``stereo``) in a
-    temporary folder. Returns the seconds it took; later calls return 0 at once."""
+    """Run the pipeline once over three frames of the built-in example (a stereo pair when ``stereo``),
+    without writing outputs. Returns the seconds it took; later calls return 0 at once."""
     if stereo in _done:
         return 0.0
     import time
 
     from .config import load_session_config
+    from .errors import InputError
     from .io.open import open_recording
     from .pipeline import run
     from .synth import synthesize
+    from .synth.cache import cached_recording
     from .synth.config import load_synth_config
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="twistcap-warmup-") as tmp:
-        path = Path(tmp) / "example"
-        synthesize(path, load_synth_config(None, frames=3, stereo=stereo))
+        try:  # rendered once into the user's cache: rendering takes longer than the run itself
+            path = cached_recording(user_cache() / "warmup", "example", frames=3, stereo=stereo)
+        except (OSError, InputError):  # no writable cache folder: render here
+            path = Path(tmp) / "example"
+            synthesize(path, load_synth_config(None, frames=3, stereo=stereo))
         run(open_recording(path), load_session_config(path / "markers.toml"))
     _done.add(stereo)
     return time.perf_counter() - t0
+
+
+def user_cache() -> Path:
+    """twistcap's folder in the user's cache ($XDG_CACHE_HOME, else ~/.cache)."""
+    import os
+
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "twistcap"
 
 
 KERNEL_MODULES = ("flow/_hch_kernels.py", "flow/_lk_kernels.py", "flow/_coherence_kernels.py",

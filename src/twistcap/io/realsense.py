@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -110,6 +111,12 @@ class RsStreams:
         self._profiles = profiles
         self.playback = playback
         self._paused = False
+        # A file's end: its player says "stopped" when it has read the last message, which on a busy machine
+        # can be well before the last frames reach the queues. Each stream's span of timestamps seen is
+        # compared with the file's duration instead; a stream that ends early is waited for a few seconds.
+        self._duration_ms = playback.get_duration().total_seconds() * 1000.0 if playback is not None else 0.0
+        self._seen_ms: dict[str, list] = {}
+        self._stopped_at: float | None = None
         self._pending: dict[str, list] = {"color": [], "depth": []}
 
     def serial(self) -> str:
@@ -137,13 +144,16 @@ class RsStreams:
                 except RuntimeError:
                     pass
         self.sensors = []
+        self.queues = {}  # frames still queued hold their device (and a recorder wrapping it) alive
 
     def _poll(self, name: str, timeout_ms: int) -> bool:
         ok, frame = self.queues[name].try_wait_for_frame(timeout_ms)
         if not ok:
             return False
         data = np.asanyarray(frame.get_data())
-        self._pending[name].append((frame.get_timestamp(), frame.get_frame_number(), data.copy()))
+        stamp = frame.get_timestamp()
+        self._pending[name].append((stamp, frame.get_frame_number(), data.copy()))
+        self._seen_ms.setdefault(name, [stamp, stamp])[1] = stamp
         if self.playback is None:
             del self._pending[name][:-8]  # a live camera: frames that waited too long are stale
         elif not self._paused and len(self._pending[name]) > 32:
@@ -158,7 +168,20 @@ class RsStreams:
         if self._paused and min(len(v) for v in self._pending.values()) < 8:
             self.playback.resume()
             self._paused = False
-        return not self._paused and self.playback.current_status() == self.rs.playback_status.stopped
+        if self._paused or self.playback.current_status() != self.rs.playback_status.stopped:
+            return False
+        if self.reached_end:
+            return True
+        if self._stopped_at is None:
+            self._stopped_at = time.monotonic()
+        return time.monotonic() - self._stopped_at > 3.0  # frames missing at the end of the file itself
+
+    @property
+    def reached_end(self) -> bool:
+        """A file's playback: both streams have delivered frames up to the file's duration."""
+        period_ms = 1000.0 / self.fps
+        return len(self._seen_ms) == 2 and all(last - first >= self._duration_ms - 1.5 * period_ms
+                                               for first, last in self._seen_ms.values())
 
     def next_pair(self, timeout_s: float = 1.0) -> RsPair | None:
         """The next colour frame with its depth (within half a frame period), or None after ``timeout_s``
@@ -248,15 +271,25 @@ class RealSenseRecording(Recording):
     def __init__(self, path: str | os.PathLike) -> None:
         path = Path(path)
         self._rs = import_rs()
-        numbers, stamps = [], []
-        with self._player(path) as streams:
-            camera, fps = streams.camera, streams.fps
-            for pair in self._pairs(streams):
-                numbers.append(pair.number)
-                stamps.append(pair.timestamp_ms / 1000.0)
+        frames: dict[int, float] = {}
+        for attempt in range(2):
+            with self._player(path) as streams:
+                camera, fps = streams.camera, streams.fps
+                for pair in self._pairs(streams):
+                    frames[pair.number] = pair.timestamp_ms / 1000.0
+                complete = streams.reached_end
+            numbers = sorted(frames)
+            # librealsense's playback loses a frame now and then on a busy machine (librealsense#6887): where
+            # the frame numbers have a gap or the end is missing, play the file again and keep what either saw.
+            if not numbers or (complete and np.all(np.diff(numbers) == 1)):
+                break
+        stamps = [frames[n] for n in numbers]
         if not numbers:
             raise InputError(f"{path}: the RealSense file holds no colour frame with its depth")
         self._cursor: tuple | None = None
+        # Close a playback left open when the interpreter exits: librealsense aborts the process otherwise.
+        self._open_players: set = set()
+        weakref.finalize(self, _stop_players, self._open_players)
         super().__init__(path, camera, fps, np.asarray(numbers), np.asarray(stamps))
 
     class _player:
@@ -289,30 +322,38 @@ class RealSenseRecording(Recording):
     def _load(self, position: int) -> tuple:
         from ..calib.camera import depth_to_points
 
-        if self._cursor is None or self._cursor[0] > position:  # (re)start the playback
+        wanted = int(self.frame_numbers[position])
+        for attempt in range(2):  # a playback on a busy machine may lose a frame: play the file again, once
+            if self._cursor is None or self._cursor[0] > wanted:  # (re)start the playback
+                self._close_cursor()
+                player = self._player(self.path)
+                self._cursor = (-1, player, self._pairs(player.__enter__()))
+                self._open_players.add(player)
+            _, player, pairs = self._cursor
+            for pair in pairs:
+                self._cursor = (pair.number, player, pairs)
+                if pair.number == wanted:
+                    return pair.color, depth_to_points(pair.depth, self.camera)
+                if pair.number > wanted:
+                    break
             self._close_cursor()
-            player = self._player(self.path)
-            streams = player.__enter__()
-            self._cursor = (0, player, self._pairs(streams))
-        at, player, pairs = self._cursor
-        for pair in pairs:
-            if at == position:
-                self._cursor = (at + 1, player, pairs)
-                return pair.color, depth_to_points(pair.depth, self.camera)
-            at += 1
-        self._close_cursor()
         raise InputError(f"{self.path}: frame {position} could not be read back")
 
     def _close_cursor(self) -> None:
         if self._cursor is not None:
-            self._cursor[1].__exit__(None, None, None)
+            player = self._cursor[1]
             self._cursor = None
+            self._open_players.discard(player)
+            player.__exit__(None, None, None)
 
-    def __del__(self) -> None:
+
+def _stop_players(players: set) -> None:
+    for player in list(players):
         try:
-            self._close_cursor()
-        except Exception:
+            player.__exit__(None, None, None)
+        except Exception:  # at exit, or after the device went away: nothing left to save
             pass
+    players.clear()
 
 
 class SoftwareCamera:
