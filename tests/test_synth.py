@@ -12,13 +12,13 @@ from twistcap.io import open_recording
 from twistcap.synth import SynthTruth, build_motion, motion_from_c3d, synthesize
 from twistcap.synth.scene import FOREARM_SEMI_AXES
 
-from .conftest import make_recording, shared_data
+from .conftest import HALF_SIZE, make_recording, shared_data
 
 
 def test_same_seed_same_recording(tmp_path):
-    a = make_recording(tmp_path, "a", cached=False, frames=2, seed=7)
-    b = make_recording(tmp_path, "b", cached=False, frames=2, seed=7)
-    c = make_recording(tmp_path, "c", cached=False, frames=2, seed=8)
+    a = make_recording(tmp_path, "a", cached=False, frames=2, seed=7, **HALF_SIZE)
+    b = make_recording(tmp_path, "b", cached=False, frames=2, seed=7, **HALF_SIZE)
+    c = make_recording(tmp_path, "c", cached=False, frames=2, seed=8, **HALF_SIZE)
     fa, fb, fc = (open_recording(p).read(1) for p in (a, b, c))
     assert np.array_equal(fa.color, fb.color)
     np.testing.assert_array_equal(fa.points, fb.points)
@@ -28,13 +28,13 @@ def test_same_seed_same_recording(tmp_path):
 def test_the_render_cache_keeps_one_render_per_configuration(tmp_path):
     from twistcap.synth.cache import cached_recording
 
-    a = cached_recording(tmp_path, "s", frames=2, seed=7)
+    a = cached_recording(tmp_path, "s", frames=2, seed=7, **HALF_SIZE)
     stamp = (a / "color" / "000000.png").stat().st_mtime_ns
-    assert cached_recording(tmp_path, "s", frames=2, seed=7) == a  # served, not rendered again
+    assert cached_recording(tmp_path, "s", frames=2, seed=7, **HALF_SIZE) == a  # served, not rendered again
     assert (a / "color" / "000000.png").stat().st_mtime_ns == stamp
-    b = cached_recording(tmp_path, "s", frames=2, seed=8)
+    b = cached_recording(tmp_path, "s", frames=2, seed=8, **HALF_SIZE)
     assert b != a and not np.array_equal(open_recording(a).read(0).color, open_recording(b).read(0).color)
-    fresh = make_recording(tmp_path, "fresh", cached=False, frames=2, seed=7)
+    fresh = make_recording(tmp_path, "fresh", cached=False, frames=2, seed=7, **HALF_SIZE)
     np.testing.assert_array_equal(open_recording(a).read(1).points, open_recording(fresh).read(1).points)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([a.name, b.name, "fresh"])  # no scratch left
 

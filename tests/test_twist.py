@@ -456,7 +456,8 @@ def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
     from twistcap.evaluation import evaluate
     from twistcap.io.results import read_twist_csv
 
-    rec = make_recording(tmp_path, profile, frames=120, twist_profile=profile, **{"parametric.twist_hz": 0.6})
+    frames = 120 if profile == "linear" else 80  # a rigid sleeve needs no time to learn its profile's shape
+    rec = make_recording(tmp_path, profile, frames=frames, twist_profile=profile, **{"parametric.twist_hz": 0.6})
     run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
     scores = evaluate(tmp_path / "out", rec)["twist"]
     twist = read_twist_csv(tmp_path / "out" / "twist.csv")
