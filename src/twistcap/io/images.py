@@ -65,25 +65,26 @@ def read_gray(path: str | os.PathLike) -> np.ndarray:
     return image
 
 
+def _read_one_channel(path: str | os.PathLike, what: str) -> np.ndarray:
+    path = Path(path)
+    image = _decode(path, _read_bytes(path, what), what)
+    if image.ndim != 2:
+        raise InputError(f"{path}: {what} image must have one channel, got {image.shape[2]}")
+    return image
+
+
 def read_depth(path: str | os.PathLike) -> np.ndarray:
     """Read a 16-bit single-channel depth PNG as (H, W) uint16 (raw sensor units)."""
-    path = Path(path)
-    image = _decode(path, _read_bytes(path, "depth"), "depth")
-    if image.ndim != 2:
-        raise InputError(f"{path}: depth image must have one channel, got {image.shape[2]}")
+    image = _read_one_channel(path, "depth")
     if image.dtype != np.uint16:
         kind = "8-bit" if image.dtype == np.uint8 else f"{image.dtype}"
-        raise InputError(f"{path}: {kind} depth image, expected 16-bit (uint16)")
+        raise InputError(f"{Path(path)}: {kind} depth image, expected 16-bit (uint16)")
     return image
 
 
 def read_label_png(path: str | os.PathLike) -> np.ndarray:
     """Read an 8- or 16-bit single-channel PNG without conversion."""
-    path = Path(path)
-    image = _decode(path, _read_bytes(path, "label"), "label")
-    if image.ndim != 2:
-        raise InputError(f"{path}: expected a single-channel image")
-    return image
+    return _read_one_channel(path, "label")
 
 
 def encode_png(image: np.ndarray, *, rgb: bool = False, compression: int = 1) -> bytes:
