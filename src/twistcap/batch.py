@@ -202,7 +202,8 @@ Callback = Callable[[BatchOutcome], None]
 
 def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str | Path, *, workers: int = 2,
               scheduler: str | None = None, connect_timeout_s: float = 10.0, in_process: bool = False,
-              force: bool = False, camera: str | None = None, link_threads: bool | None = None, on_start: Callable[[int, int, str | None], None] | None = None,
+              force: bool = False, camera: str | None = None, link_threads: bool | None = None,
+              on_start: Callable[[int, int, str | None], None] | None = None,
               on_outcome: Callback | None = None) -> BatchReport:
     """Run every recording into ``out/<name>/`` and write ``out/batch.csv``.
 

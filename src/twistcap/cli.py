@@ -263,8 +263,8 @@ def cmd_batch(args) -> int:
 
     with sigterm_as_interrupt():
         report = run_batch(args.recordings, config, args.out, workers=args.workers, scheduler=args.scheduler,
-                           connect_timeout_s=args.connect_timeout, in_process=args.in_process, force=args.force, camera=args.camera, on_start=started,
-                           on_outcome=finished)
+                           connect_timeout_s=args.connect_timeout, in_process=args.in_process, force=args.force,
+                           camera=args.camera, on_start=started, on_outcome=finished)
     if bar is not None:
         bar.close()
     print(f"{report.count('done')} run, {report.count('skipped')} skipped (complete), {report.count('failed')} "

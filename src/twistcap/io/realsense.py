@@ -144,7 +144,7 @@ class RsStreams:
                 except RuntimeError:
                     pass
         self.sensors = []
-        self.queues = {}  # frames still queued hold their device (and a recorder wrapping it) alive
+        self.queues = {}  # let go of the frames still queued (they refer to their device)
 
     def _poll(self, name: str, timeout_ms: int) -> bool:
         ok, frame = self.queues[name].try_wait_for_frame(timeout_ms)
@@ -324,7 +324,7 @@ class RealSenseRecording(Recording):
 
         wanted = int(self.frame_numbers[position])
         for attempt in range(2):  # a playback on a busy machine may lose a frame: play the file again, once
-            if self._cursor is None or self._cursor[0] > wanted:  # (re)start the playback
+            if self._cursor is None or self._cursor[0] >= wanted:  # (re)start; the cursor is at the last frame read
                 self._close_cursor()
                 player = self._player(self.path)
                 self._cursor = (-1, player, self._pairs(player.__enter__()))
