@@ -73,11 +73,13 @@ def test_a_slow_pipeline_drops_frames_and_keeps_the_cameras_frame_numbers(replay
 
 def test_replay_keeps_up_when_the_pipeline_does_and_records_what_it_captured(replay_recording, tmp_path):
     config = load_config(replay_recording / "markers.toml")
-    result = capture(ReplaySource(open_recording(replay_recording), speed=0.5), config, tmp_path / "out",
+    # A quarter of real time on half-size frames: room to spare even when other tests load both cores (at half
+    # real time, four test workers on two cores made it drop frames).
+    result = capture(ReplaySource(open_recording(replay_recording), speed=0.25), config, tmp_path / "out",
                      record=tmp_path / "copy")
     live = result.session["live"]
-    assert live["frames_dropped"] <= 4  # half real time, half-size frames: room to spare on a busy machine
-    assert live["latency_ms"]["median"] < 250
+    assert live["frames_dropped"] <= 4
+    assert live["latency_ms"]["median"] < 400  # one frame's processing; a queue would reach seconds
     assert live["recording"]["frames"] == 40
     copy = open_recording(tmp_path / "copy")
     original = open_recording(replay_recording)
