@@ -10,9 +10,9 @@ def periodic_noise(rng: np.random.Generator, shape: tuple[int, int], scale_px: f
     """Smooth random field, zero mean, unit std, periodic in both axes (Gaussian-filtered white noise)."""
     white = rng.standard_normal(shape)
     fy = np.fft.fftfreq(shape[0])[:, None]
-    fx = np.fft.fftfreq(shape[1])[None, :]
+    fx = np.fft.rfftfreq(shape[1])[None, :]  # real input: half the spectrum, half the work of a full FFT
     kernel = np.exp(-2.0 * (np.pi * scale_px) ** 2 * (fx**2 + fy**2))
-    field = np.real(np.fft.ifft2(np.fft.fft2(white) * kernel))
+    field = np.fft.irfft2(np.fft.rfft2(white) * kernel, s=shape)
     field -= field.mean()
     return (field / (field.std() + 1e-12)).astype(np.float32)
 
