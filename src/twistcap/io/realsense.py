@@ -51,6 +51,11 @@ class RsPair:
     depth: np.ndarray  # (H, W) uint16 raw units, aligned to the colour camera
 
 
+# librealsense#6887: under load a playback loses a frame now and then, and it was seen to lose the same frame
+# twice in a row; reading a frame plays the file again up to this many times in all.
+PLAYBACK_ATTEMPTS = 4
+
+
 class RsStreams:
     """Colour and depth of one RealSense device (live, software or played back), opened sensor by sensor.
 
@@ -323,7 +328,7 @@ class RealSenseRecording(Recording):
         from ..calib.camera import depth_to_points
 
         wanted = int(self.frame_numbers[position])
-        for attempt in range(2):  # a playback on a busy machine may lose a frame: play the file again, once
+        for attempt in range(PLAYBACK_ATTEMPTS):  # a playback on a busy machine may lose a frame: play again
             if self._cursor is None or self._cursor[0] >= wanted:  # (re)start; the cursor is at the last frame read
                 self._close_cursor()
                 player = self._player(self.path)
