@@ -474,3 +474,27 @@ def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
         length = (d["twist"][ok] - d["proximal_twist"][ok]) / d["slope"][ok]
         if ok.any():
             assert np.all((length > 0.15) & (length < 0.4))  # metres: a forearm's length
+
+
+@pytest.mark.parametrize("true_beta", [0.0, 1.0])
+def test_the_profile_is_learnt_only_where_the_slopes_show_it(true_beta):
+    """LimbModel pools the fits' (twist, slope) pairs over 6 s. On a rigid limb whose slopes scatter by 10 deg (a
+    fast motion's), the pooled slope alone read beta up to 0.25 on 13 of 20 such runs; counted only as far as it
+    stands out of that scatter, the limb stays rigid. A skin twisting from none at the elbow (slope = distal
+    twist) is still learnt at the same scatter."""
+    from twistcap.config import TwistConfig
+    from twistcap.twist.estimate import TwistFit
+    from twistcap.twist.tracker import LimbModel
+
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        limb = LimbModel(TwistConfig())
+        for k in range(180):  # 30 fps, fits at the middle of the link
+            distal = np.radians(8.0 * np.sin(2 * np.pi * 0.6 * k / 30))
+            slope = true_beta * distal + rng.normal(0.0, np.radians(10.0))
+            fit = TwistFit(distal * (1 - 0.5 * true_beta), 0.0, 100, 1.0, np.eye(3), np.zeros(3), slope, 0.0, 0.5)
+            limb.add_profile(fit, k / 30)
+        if true_beta == 0:
+            assert limb.beta(0.5) == 0.0, seed
+        else:
+            assert limb.beta(0.5) == pytest.approx(1.0, abs=0.2), seed

@@ -32,6 +32,7 @@ from .select import limb_surface, link_region
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
 PROFILE_PRIOR_FADE_S = 2.0  # the profile's rigid prior fades with this time constant
+PROFILE_SIGNIFICANCE = (3.0, 6.0)  # the pooled profile slope in standard errors: none below, all from the second
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,12 +97,13 @@ class LimbModel:
     Profile: the twist varies along the link as twist(f) = distal (1 - beta (1 - f)) for the fraction f from the
     ``from`` (0) to the ``to`` (1) marker: beta 0 is a rigid limb, 1 a skin whose twist grows from none at the
     elbow. Each profile fit gives the twist at its flows' mean position and a slope; their ratio, pooled over
-    ``profile_memory_s`` and weighted by the slopes' precision, gives beta (starting from rigid with the weight of
-    ``profile_prior`` good matches): one frame's slope is too noisy to report, the shape of the limb is not."""
+    ``profile_memory_s``, gives beta (starting from rigid with the weight of ``profile_prior`` good matches, and
+    taken in only as far as the pooled slope stands out of the slopes' scatter, PROFILE_SIGNIFICANCE): one
+    frame's slope is too noisy to report, the shape of the limb is not."""
 
     def __init__(self, config) -> None:
         self.config = config
-        self.sxx = self.sxy = 0.0  # profile regression of slope on twist
+        self.sxx = self.sxy = self.syy = self.n = 0.0  # profile regression of slope on twist
         self._profile_time: float | None = None
         self._profile_start: float | None = None
         self.reset()
@@ -198,6 +200,8 @@ class LimbModel:
         # that turned most (the keyframe's) weigh most anyway.
         self.sxx = decay * self.sxx + fit.rate_rad ** 2
         self.sxy = decay * self.sxy + fit.rate_rad * fit.slope_rad
+        self.syy = decay * self.syy + fit.slope_rad ** 2
+        self.n = decay * self.n + 1.0
 
     def beta(self, mean_fraction: float) -> float:
         """The profile's shape (0 rigid, 1 none at the ``from`` end), seen from a fit whose flows lie at
@@ -210,6 +214,14 @@ class LimbModel:
             self._profile_time - self._profile_start
         prior = self.config.profile_prior * math.radians(5.0) ** 2 * math.exp(-elapsed / PROFILE_PRIOR_FADE_S)
         rho = self.sxy / (self.sxx + prior)  # slope per unit of twist at the mean position
+        # A profile counts once the pooled slope stands out of the slopes' own scatter: on a rigid limb, fast
+        # motion (the tennis serve) otherwise taught it a shape that was not there (beta up to 0.4).
+        if self.n < 3:
+            return 0.0
+        scatter = max(self.syy - 2.0 * rho * self.sxy + rho * rho * self.sxx, 0.0) / (self.n - 1.0)
+        z = abs(rho) * math.sqrt(self.sxx + prior) / max(math.sqrt(scatter), 1e-12)
+        z_lo, z_hi = PROFILE_SIGNIFICANCE
+        rho *= float(np.clip((z - z_lo) / (z_hi - z_lo), 0.0, 1.0))
         beta = float(np.clip(rho / (1.0 + rho * (1.0 - mean_fraction)), -0.5, 1.2))
         # A small beta is not told apart from a rigid limb: depth noise that varies along the limb reads a few
         # hundredths on rigid synthetic forearms (0.02-0.04 with correlated noise). Up to DEAD_ZONE[0] it reads
