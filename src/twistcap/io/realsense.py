@@ -52,7 +52,7 @@ class RsPair:
 
 
 # librealsense#6887: under load a playback loses a frame now and then, and it was seen to lose the same frame
-# twice in a row; reading a frame plays the file again up to this many times in all.
+# twice in a row; counting the frames and reading one play the file up to this many times in all.
 PLAYBACK_ATTEMPTS = 4
 
 
@@ -277,7 +277,7 @@ class RealSenseRecording(Recording):
         path = Path(path)
         self._rs = import_rs()
         frames: dict[int, float] = {}
-        for attempt in range(2):
+        for attempt in range(PLAYBACK_ATTEMPTS):
             with self._player(path) as streams:
                 camera, fps = streams.camera, streams.fps
                 for pair in self._pairs(streams):

@@ -206,8 +206,8 @@ class LimbModel:
     def beta(self, mean_fraction: float) -> float:
         """The profile's shape (0 rigid, 1 none at the ``from`` end), seen from a fit whose flows lie at
         ``mean_fraction`` on average."""
-        if self.config.profile != "linear" or not np.isfinite(mean_fraction):
-            return 0.0
+        if self.config.profile != "linear" or not np.isfinite(mean_fraction) or self.n < 3:
+            return 0.0  # (fewer than three fits: no scatter to judge the slope by)
         # Prior: rigid, with the weight of `profile_prior` matches that turned by 5 deg, fading as data come in (a
         # prior that stays shrinks a real profile: 5 % of the slope after 6 s on the synthetic forearms).
         elapsed = 0.0 if self._profile_time is None or self._profile_start is None else \
@@ -216,8 +216,6 @@ class LimbModel:
         rho = self.sxy / (self.sxx + prior)  # slope per unit of twist at the mean position
         # A profile counts once the pooled slope stands out of the slopes' own scatter: on a rigid limb, fast
         # motion (the tennis serve) otherwise taught it a shape that was not there (beta up to 0.4).
-        if self.n < 3:
-            return 0.0
         scatter = max(self.syy - 2.0 * rho * self.sxy + rho * rho * self.sxx, 0.0) / (self.n - 1.0)
         z = abs(rho) * math.sqrt(self.sxx + prior) / max(math.sqrt(scatter), 1e-12)
         z_lo, z_hi = PROFILE_SIGNIFICANCE
