@@ -17,13 +17,13 @@ from collections import defaultdict
 from _common import OUT, recording, save, table
 
 
-def one_batch(paths, config, workers: int, tag: str, link_threads=None) -> dict:
+def one_batch(paths, config, workers: int, tag: str) -> dict:
     from twistcap.batch import run_batch
 
     out = OUT / "runs" / f"batch-{tag}"
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
-    report = run_batch(paths, config, out, workers=workers, link_threads=link_threads)
+    report = run_batch(paths, config, out, workers=workers)
     wall = time.perf_counter() - t0
     done = [o for o in report.outcomes if o.status == "done"]
     if len(done) != len(paths):
@@ -34,7 +34,7 @@ def one_batch(paths, config, workers: int, tag: str, link_threads=None) -> dict:
     memory = defaultdict(list)
     for o in sorted(done, key=lambda o: o.finished):
         memory[o.worker].append(round(o.worker_rss_mb, 1))
-    return {"workers": workers, "link_threads": report.outcomes[0].link_threads, "wall_s": wall, "tasks_busy_s": busy, "first_start_to_last_end_s": last - first,
+    return {"workers": workers, "wall_s": wall, "tasks_busy_s": busy, "first_start_to_last_end_s": last - first,
             # What the cluster adds per recording beyond the work itself, with the workers already running.
             "overhead_per_recording_s": max(0.0, (last - first) - busy / workers) / len(done),
             "startup_s": wall - (last - first), "frames_per_second": [o.frames_per_second for o in done],
@@ -53,26 +53,23 @@ def main() -> int:
     config = load_config(paths[0] / "markers.toml")
     runs = []
     for r in range(args.repeats):
-        for workers, threads in ((1, None), (2, None), (1, False)):
-            runs.append(one_batch(paths, config, workers, f"{workers}w{r}{threads}", threads))
-    one = statistics.median(x["wall_s"] for x in runs if x["workers"] == 1 and x["link_threads"])
-    one_flat = statistics.median(x["wall_s"] for x in runs if x["workers"] == 1 and not x["link_threads"])
+        for workers in (1, 2):
+            runs.append(one_batch(paths, config, workers, f"{workers}w{r}"))
+    one = statistics.median(x["wall_s"] for x in runs if x["workers"] == 1)
     two = statistics.median(x["wall_s"] for x in runs if x["workers"] == 2)
     rows = []
     for x in runs:
         growth = [m[-1] - m[0] for m in x["rss_mb_by_worker"].values()]
-        rows.append((x["workers"], "yes" if x["link_threads"] else "no", f"{x['wall_s']:.1f}", f"{x['startup_s']:.1f}",
+        rows.append((x["workers"], f"{x['wall_s']:.1f}", f"{x['startup_s']:.1f}",
                      f"{x['overhead_per_recording_s']:.3f}", f"{statistics.median(x['frames_per_second']):.1f}",
                      " / ".join(f"{m[0]:.0f}->{m[-1]:.0f}" for m in x["rss_mb_by_worker"].values()),
                      f"{max(growth):+.0f}"))
     print(f"batch of {args.recordings} recordings x {args.frames} frames (two-arm RGB-D 640x480), LocalCluster, one "
           f"thread per worker:")
-    print(table(rows, ("workers", "links on threads", "wall s", "cluster start s", "overhead s/recording", "frames/s per recording",
+    print(table(rows, ("workers", "wall s", "cluster start s", "overhead s/recording", "frames/s per recording",
                        "worker RSS MB first->last", "RSS growth MB")))
-    print(f"\n2 workers vs 1 worker with each link on its own thread: {one / two:.2f}x faster ({one:.1f} s -> "
-          f"{two:.1f} s); vs 1 worker with the links in one thread (the setting of each of the two): "
-          f"{one_flat / two:.2f}x ({one_flat:.1f} s)")
-    save("batch", {"runs": runs, "speedup_2_vs_1": one / two, "speedup_2_vs_1_same_settings": one_flat / two})
+    print(f"\n2 workers vs 1 worker: {one / two:.2f}x faster ({one:.1f} s -> {two:.1f} s)")
+    save("batch", {"runs": runs, "speedup_2_vs_1": one / two})
     return 0
 
 

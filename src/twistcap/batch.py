@@ -36,7 +36,6 @@ class BatchTask:
     recording: str
     out: str
     camera: str | None = None
-    link_threads: bool = True  # False when the batch fills the cores with one worker process per core
 
     @property
     def name(self) -> str:
@@ -60,7 +59,6 @@ class BatchOutcome:
     started: float = 0.0
     finished: float = 0.0
     worker_rss_mb: float = float("nan")  # the worker's resident memory when the task ended
-    link_threads: bool = True
 
 
 def expand_recordings(items: Iterable[str | Path]) -> list[Path]:
@@ -150,7 +148,7 @@ def run_task(task: BatchTask, config: SessionConfig) -> BatchOutcome:
         from .pipeline import run
 
         recording = open_recording(task.recording, camera=task.camera, stereo=config.stereo)
-        result = run(recording, config, task.out, twist=bool(config.twist_links), link_threads=task.link_threads)
+        result = run(recording, config, task.out, twist=bool(config.twist_links))
         evaluation = None
         if (Path(task.recording) / "truth" / "scene.npz").exists():
             from .evaluation import evaluate
@@ -162,8 +160,7 @@ def run_task(task: BatchTask, config: SessionConfig) -> BatchOutcome:
         return BatchOutcome(task.name, task.recording, "done", time.time() - started, session["frames_processed"],
                             session["timing"]["frames_per_second"], session["ended"],
                             summary_figures(session, evaluation),
-                            worker=worker, started=started, finished=time.time(), worker_rss_mb=_rss_mb(),
-                            link_threads=task.link_threads)
+                            worker=worker, started=started, finished=time.time(), worker_rss_mb=_rss_mb())
     except TwistcapError as exc:
         error = str(exc)
     except MemoryError:
@@ -202,7 +199,7 @@ Callback = Callable[[BatchOutcome], None]
 
 def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str | Path, *, workers: int = 2,
               scheduler: str | None = None, connect_timeout_s: float = 10.0, in_process: bool = False,
-              force: bool = False, camera: str | None = None, link_threads: bool | None = None,
+              force: bool = False, camera: str | None = None,
               on_start: Callable[[int, int, str | None], None] | None = None,
               on_outcome: Callback | None = None) -> BatchReport:
     """Run every recording into ``out/<name>/`` and write ``out/batch.csv``.
@@ -210,7 +207,7 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
     Parameters
     ----------
     workers
-        Worker processes of the local Dask cluster (one thread each: the pipeline uses its cores itself).
+        Worker processes of the local Dask cluster (one thread each; a recording's decoding has a thread of its own).
     scheduler
         Address of a running Dask scheduler (``tcp://host:8786``) instead of a local cluster.
     connect_timeout_s
@@ -219,9 +216,6 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
         Run the recordings here, one after another (also what happens when Dask is not installed).
     force
         Run every recording, even those whose outputs are complete for this configuration.
-    link_threads
-        Each twist link of a recording on a thread of its own (None: only when one process runs them all; with
-        several workers, the workers fill the cores).
     on_start, on_outcome
         Called with (to run, skipped, dashboard address) once the plan is made, and with each outcome.
     """
@@ -234,11 +228,8 @@ def run_batch(recordings: Iterable[str | Path], config: SessionConfig, out: str 
     digest = config_hash(config)
     outcomes: dict[str, BatchOutcome] = {}
     todo: list[BatchTask] = []
-    # Several worker processes fill the cores themselves; one alone lets each link have a thread.
-    if link_threads is None:
-        link_threads = in_process or not _installed("distributed") or (scheduler is None and workers == 1)
     for path in paths:
-        task = BatchTask(str(path.resolve()), str((out / path.name).resolve()), camera, link_threads)
+        task = BatchTask(str(path.resolve()), str((out / path.name).resolve()), camera)
         session = None if force else completed(task.out, digest)
         if session is not None:
             outcomes[task.name] = BatchOutcome(task.name, task.recording, "skipped", 0.0, session["frames_processed"],

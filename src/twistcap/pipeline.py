@@ -12,7 +12,6 @@ import hashlib
 import json
 import threading
 from pathlib import Path
-from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
@@ -28,16 +27,6 @@ from .results import FrameResult, ResultCollector, RunResult, SessionStats
 from .types import CameraModel, Frame
 
 Progress = Callable[[int, int], None]
-
-
-@dataclass(frozen=True)
-class _InFlight:
-    """A frame whose markers are known and whose links are at work (futures, or their estimates)."""
-
-    index: int
-    time_s: float
-    observations: tuple
-    work: tuple
 
 
 class Pipeline:
@@ -59,14 +48,15 @@ class Pipeline:
         Where per-stage times are booked (a fresh :class:`StageTimer` by default).
     fps
         The nominal frame rate: the time step of the stages' filters (frames may come with gaps).
-    link_threads
-        Run each twist link on a thread of its own (False: all in the calling thread, for batch workers that
-        already fill the cores with one process each).
+
+    Everything runs in the calling thread; decoding has a thread of its own (:class:`~twistcap.io.prefetch.
+    DecodedFrames`). The links on threads of their own were dropped: the interpreter lock made their Python
+    work cost 1.7x the CPU it takes in one thread (docs/history.md).
     """
 
     def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None,
                  twist: bool | None = None, baseline: bool = False, timer: StageTimer | None = None,
-                 fps: float = 30.0, link_threads: bool = True) -> None:
+                 fps: float = 30.0) -> None:
         from .markers import FullFrameDetector, MarkerTracker
         from .twist import LinkTwist
 
@@ -85,72 +75,28 @@ class Pipeline:
         stereo = stereo_q is not None
         self.links = [LinkTwist(link, config, camera, stereo=stereo) for link in config.twist_links] \
             if self.twist else []
-        # The links are independent: each on a thread of its own (one worker, so its frames stay in order), with
-        # its own descriptor cache; the flow and fit kernels release the GIL, so the links share the cores, and
-        # the next frame's markers are found while they work (see stream).
-        self._pools: list = []
-        if len(self.links) > 1 and link_threads:
-            from concurrent.futures import ThreadPoolExecutor
 
-            self._pools = [ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"twistcap-{lt.link.name}")
-                           for lt in self.links]
-
-    def begin(self, frame: Frame) -> "_InFlight":
-        """Markers of ``frame`` now; its links' flow and twist started (on their threads when there are two or
-        more). :meth:`finish` collects the result."""
+    def step(self, frame: Frame) -> FrameResult:
+        """Process one frame (frames must come in time order)."""
         from .flow import prepare_frame
         from .twist.select import flow_roi
 
         with self.timer.stage("markers"):
             observations = tuple(self.markers.update(frame))
-        work: tuple = ()
+        estimates: tuple = ()
         if self.links:
             obs = {o.name: o for o in observations}
             roi = flow_roi(self.config.twist_links, obs, self.camera, self.config.twist)
             with self.timer.stage("flow_prepare"):
                 ff = prepare_frame(frame, self.camera, self.config.flow.hch, roi, self.stereo_q)
-            if not self._pools:
-                with self.timer.stage("flow_and_twist"):
-                    work = tuple(lt.update(ff, obs) for lt in self.links)
-            else:
-                from dataclasses import replace
-
-                from .flow.hch import DescriptorCache
-
-                work = tuple(pool.submit(lt.update, replace(ff, cache=DescriptorCache(ff.points.shape[:2],
-                                                                                      self.config.flow.hch)), obs)
-                             for pool, lt in zip(self._pools, self.links))
-        return _InFlight(frame.index, frame.time_s, observations, work)
-
-    def finish(self, job: "_InFlight") -> FrameResult:
-        """The result of a frame that :meth:`begin` started (waits for its links)."""
-        estimates = job.work
-        if self._pools and estimates:
             with self.timer.stage("flow_and_twist"):
-                estimates = tuple(future.result() for future in estimates)
-        return FrameResult(job.index, job.time_s, job.observations, estimates)
-
-    def step(self, frame: Frame) -> FrameResult:
-        """Process one frame (frames must come in time order)."""
-        return self.finish(self.begin(frame))
+                estimates = tuple(lt.update(ff, obs) for lt in self.links)
+        return FrameResult(frame.index, frame.time_s, observations, estimates)
 
     def stream(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
-        """The results of ``frames`` in order, one frame in flight: the markers of frame t+1 are found while
-        the links still work on frame t (a frame's result comes out when the next one has arrived)."""
-        pending = None
+        """The results of ``frames`` in order."""
         for frame in frames:
-            job = self.begin(frame)
-            if pending is not None:
-                yield self.finish(pending)
-            pending = job
-        if pending is not None:
-            yield self.finish(pending)
-
-    def close(self) -> None:
-        """Stop the links' worker threads."""
-        for pool in self._pools:
-            pool.shutdown(wait=True)
-        self._pools = []
+            yield self.step(frame)
 
     @property
     def command(self) -> str:
@@ -183,10 +129,7 @@ def process(recording: Recording, config: SessionConfig, *, twist: bool | None =
     timer = timer or StageTimer()
     pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
                         timer=timer, fps=recording.fps)
-    try:
-        yield from pipeline.stream(DecodedFrames(recording, timer))
-    finally:
-        pipeline.close()
+    yield from pipeline.stream(DecodedFrames(recording, timer))
 
 
 def config_hash(config: SessionConfig) -> str:
@@ -208,7 +151,7 @@ def session_record(recording_facts: dict, config: SessionConfig, pipeline: Pipel
 
 def run(recording: Recording, config: SessionConfig, out: str | Path | None = None, *, twist: bool | None = None,
         baseline: bool = False, progress: Progress | None = None, stop: threading.Event | None = None,
-        smooth: bool = True, link_threads: bool = True, save_flows: bool = True) -> RunResult:
+        smooth: bool = True, save_flows: bool = True) -> RunResult:
     """The main job: markers, invisible-marker flow and twist over a whole recording.
 
     Parameters
@@ -225,8 +168,6 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
         The whole recording is at hand: smooth each marker's distance along its ray both ways
         (:func:`twistcap.markers.smoothing.smooth_trajectories`) before writing markers.csv; the per-frame
         stream (:func:`process`, live capture) has the causal filter only.
-    link_threads
-        Each twist link on a thread of its own (see :class:`Pipeline`).
     save_flows
         Also write ``flows.npz`` (the invisible markers' flows, decimated, for the viewer and the overlay video).
 
@@ -238,7 +179,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     """
     timer = StageTimer()
     pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                        timer=timer, fps=recording.fps, link_threads=link_threads)
+                        timer=timer, fps=recording.fps)
     stats = SessionStats(config.marker_names, [link.name for link in config.twist_links] if pipeline.twist else [])
     collector = ResultCollector(config.marker_names)
     writer = None
@@ -285,7 +226,6 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     finally:
         results.close()
         frames.close()  # stops the reader thread
-        pipeline.close()
     return collector.finish(session, Path(out) if out is not None else None)
 
 

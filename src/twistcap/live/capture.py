@@ -103,13 +103,11 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
                 on_result(result)
     except BaseException:
         source.stop()
-        pipeline.close()
         writer.abort()
         if recorder is not None:
             recorder.close(keep=False)
         raise
     source.stop()
-    pipeline.close()
     if view is not None:
         view.close()
     elapsed = time.monotonic() - (first_frame_at or started)
