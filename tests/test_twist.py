@@ -386,6 +386,27 @@ def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
     assert drift["keyframes"] < 6.0
 
 
+def test_a_lost_rate_does_not_hold_the_search_at_a_stale_prediction(tmp_path):
+    """At 15 fps the twist turns by up to 17.5 deg/frame. When a frame's match failed, the next searches were
+    centred on the last measured rate while the limb slowed and turned back, and failed too: the left forearm
+    went without a rate from frame 21 to 39 (68 % of frames estimated, the 1-s window 4.0 deg). A failed match is
+    now tried again without the prediction."""
+    rec = make_recording(tmp_path, "f15", frames=45, fps=15.0, **{"parametric.twist_hz": 0.6})
+    run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
+    truth = SynthTruth(rec)
+    for link, d in read_twist_csv(tmp_path / "out" / "twist.csv").items():
+        estimated = np.isfinite(d["rate"])
+        assert estimated.mean() >= 0.9, link
+        longest = run_length = 0
+        for missing in ~estimated[5:]:  # after the first frames, which start without a prediction
+            run_length = run_length + 1 if missing else 0
+            longest = max(longest, run_length)
+        assert longest <= 3, link  # measured: 2
+        true = truth.twist_increments_deg[link][d["frame"]]
+        ok = estimated & (np.abs(true) >= 1.0)
+        assert np.mean(np.sign(d["rate"][ok]) == np.sign(true[ok])) >= 0.95, link
+
+
 def test_window_error_counts_a_missed_increment(tmp_path):
     """The 1-s window error is the change of the reported cumulative twist against the truth's: a frame without
     a rate (too few flows) costs the increment it missed; windows with more than 5 % of such frames are not

@@ -355,7 +355,12 @@ class LinkTwist:
         if self.palm is None:
             self.palm = link_frame(*prev.ends)
         x0 = normalize(prev.ends[1] - prev.ends[0])
-        match = self._match(prev, ff, ends, self.rate if self.have_rate else 0.0)
+        predicted = self.rate if self.have_rate else 0.0
+        match = self._match(prev, ff, ends, predicted)
+        if predicted and not np.isfinite(match.fit.rate_rad):
+            # The prediction is the last measured rate and stays while matches fail: once the limb has slowed
+            # or turned back, a search around it finds nothing, frame after frame. Look again without it.
+            match = self._match(prev, ff, ends, 0.0)
         key_matched = True
         if c.method == "vote":
             rate, stderr, n_used, conf = self._vote(match.flow, match.motion, prev.ends)
