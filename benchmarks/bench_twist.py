@@ -37,6 +37,7 @@ def conditions() -> dict[str, dict]:
         "1.0 Hz": {"frames": 180, "parametric.twist_hz": 1.0},
         "no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0},
         "15 fps camera, 0.6 Hz": {"frames": 90, "fps": 15.0, "parametric.twist_hz": 0.6},  # up to 17.5 deg/frame
+        "subject at 1.8 m": {"frames": 180, "parametric.twist_hz": 0.6, "parametric.distance_m": 1.8},
         "shading: ambient 0.3, faint sleeve": {"frames": 180, "parametric.twist_hz": 0.6, "lighting.ambient": 0.3,
                                                "sleeve_contrast": 0.3},
         "moving light, highlight": {"frames": 180, "parametric.twist_hz": 0.6, "lighting.moving_deg": 40.0,
