@@ -407,6 +407,19 @@ def test_a_lost_rate_does_not_hold_the_search_at_a_stale_prediction(tmp_path):
         assert np.mean(np.sign(d["rate"][ok]) == np.sign(true[ok])) >= 0.95, link
 
 
+def test_a_link_first_seen_in_a_fast_twist_is_measured_from_its_second_increment(tmp_path):
+    """Twist 110 deg at 1 Hz: the recording starts at 23 deg/frame. Without a measured rate the search looked
+    for no turn only, and the right forearm's first four increments went missing (88 deg of twist lost); turns of
+    +-10 and +-20 deg/frame are now tried when that fails."""
+    rec = make_recording(tmp_path, "fast", frames=10, **{"parametric.twist_hz": 1.0,
+                                                         "parametric.twist_amplitude_deg": 110.0})
+    run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
+    truth = SynthTruth(rec)
+    for link, d in read_twist_csv(tmp_path / "out" / "twist.csv").items():
+        true = truth.twist_increments_deg[link][d["frame"]]
+        assert np.all(np.abs(d["rate"][2:] - true[2:]) < 5.0), (link, d["rate"], true)  # NaN fails too
+
+
 def test_window_error_counts_a_missed_increment(tmp_path):
     """The 1-s window error is the change of the reported cumulative twist against the truth's: a frame without
     a rate (too few flows) costs the increment it missed; windows with more than 5 % of such frames are not

@@ -241,7 +241,7 @@ class TwistConfig:
     fit_space: Literal["auto", "3d", "joint"] = "auto"  # rigid fit of the flows: 3D Kabsch, or joint with
     #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: joint
     depth_weight: float = -1.0  # joint: weight of depths against image positions; < 0: from the residuals
-    predict_twist: bool = True  # search around points turned by the last measured rate (a failed match: again without)
+    predict_twist: bool = True  # search around points turned by the last measured rate (failed: other turns)
     frame_gap: int = 1  # > 1: match frame t also against t-k and average, in place of the keyframes
     keyframe_max_deg: float = 15.0  # match frame t also against a kept keyframe and fuse the two by their
     #                     variances; a new keyframe once the link has turned (about its axis or across it) more

@@ -357,10 +357,8 @@ class LinkTwist:
         x0 = normalize(prev.ends[1] - prev.ends[0])
         predicted = self.rate if self.have_rate else 0.0
         match = self._match(prev, ff, ends, predicted)
-        if predicted and not np.isfinite(match.fit.rate_rad):
-            # The prediction is the last measured rate and stays while matches fail: once the limb has slowed
-            # or turned back, a search around it finds nothing, frame after frame. Look again without it.
-            match = self._match(prev, ff, ends, 0.0)
+        if not np.isfinite(match.fit.rate_rad):
+            match = self._search_turns(prev, ff, ends, predicted, match)
         key_matched = True
         if c.method == "vote":
             rate, stderr, n_used, conf = self._vote(match.flow, match.motion, prev.ends)
@@ -398,6 +396,24 @@ class LinkTwist:
                              math.degrees(stderr) if np.isfinite(stderr) else float("nan"), self.palm.copy(), ends[1],
                              match.flow, kept, self._proximal_deg(), self.limb.beta(match.fit.mean_fraction),
                              _length(ends), match.axis, votes, L)
+
+    def _search_turns(self, prev: _Seen, ff: FlowFrame, ends, predicted: float, failed: _Match) -> _Match:
+        """A match that failed, tried again around other turns: none (the prediction is the last measured rate
+        and stays while matches fail, so once the limb has slowed or turned back a search around it finds
+        nothing, frame after frame), then +-10 and +-20 deg per frame (a fast twist when the link is first seen
+        or seen again). The one with the most accepted flows."""
+        best = failed
+        for turn_deg in (0.0, 10.0, -10.0, 20.0, -20.0):
+            turn = math.radians(turn_deg)
+            if turn == predicted:
+                continue
+            match = self._match(prev, ff, ends, turn)
+            if np.isfinite(match.fit.rate_rad) and (not np.isfinite(best.fit.rate_rad)
+                                                     or match.fit.n_flows > best.fit.n_flows):
+                best = match
+            if turn_deg == 0.0 and np.isfinite(best.fit.rate_rad):
+                break  # no turn is the likeliest: keep it when it works
+        return best
 
     def _proximal_deg(self) -> float:
         """The cumulative twist at the ``from`` end under the profile learnt so far."""
