@@ -33,6 +33,7 @@ STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised 
 PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
 PROFILE_PRIOR_FADE_S = 2.0  # the profile's rigid prior fades with this time constant
 PROFILE_SIGNIFICANCE = (3.0, 6.0)  # the pooled profile slope in standard errors: none below, all from the second
+SEARCHED_FAILURES = 2  # failed matches in a row searched at +-10 and +-20 deg/frame too (later ones: no turn only)
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,6 +262,7 @@ class LinkTwist:
         self.rate = 0.0  # radians per frame at the ``to`` end, filtered
         self.rate_var = (math.radians(10.0)) ** 2  # unknown at first
         self.have_rate = False
+        self.failures = 0  # failed matches in a row
         self.twist = 0.0  # radians, cumulative, at the ``to`` end
         self.twist_var = 0.0  # variance of the cumulative twist (keyframe fusion), radians^2
         self.palm: np.ndarray | None = None
@@ -358,7 +360,8 @@ class LinkTwist:
         predicted = self.rate if self.have_rate else 0.0
         match = self._match(prev, ff, ends, predicted)
         if not np.isfinite(match.fit.rate_rad):
-            match = self._search_turns(prev, ff, ends, predicted, match)
+            match = self._search_turns(prev, ff, ends, predicted, match, wide=self.failures < SEARCHED_FAILURES)
+        self.failures = 0 if np.isfinite(match.fit.rate_rad) else self.failures + 1
         key_matched = True
         if c.method == "vote":
             rate, stderr, n_used, conf = self._vote(match.flow, match.motion, prev.ends)
@@ -397,13 +400,15 @@ class LinkTwist:
                              match.flow, kept, self._proximal_deg(), self.limb.beta(match.fit.mean_fraction),
                              _length(ends), match.axis, votes, L)
 
-    def _search_turns(self, prev: _Seen, ff: FlowFrame, ends, predicted: float, failed: _Match) -> _Match:
-        """A match that failed, tried again around other turns: none (the prediction is the last measured rate
-        and stays while matches fail, so once the limb has slowed or turned back a search around it finds
-        nothing, frame after frame), then +-10 and +-20 deg per frame (a fast twist when the link is first seen
-        or seen again). The one with the most accepted flows."""
+    def _search_turns(self, prev: _Seen, ff: FlowFrame, ends, predicted: float, failed: _Match, *,
+                      wide: bool) -> _Match:
+        """A match that failed, tried again around other turns: none (the prediction is the last measured rate,
+        so once the limb has slowed or turned back a search around it finds nothing), then +-10 and +-20 deg per
+        frame (a fast twist when the link is first seen or seen again). The one with the most accepted flows.
+        The +-10 and +-20 deg turns are tried only when ``wide`` (the first :data:`SEARCHED_FAILURES` failures in a row): a limb
+        seen end-on fails for many frames, and six matches a frame would then cost 40 % more time for nothing."""
         best = failed
-        for turn_deg in (0.0, 10.0, -10.0, 20.0, -20.0):
+        for turn_deg in (0.0, 10.0, -10.0, 20.0, -20.0) if wide else (0.0,):
             turn = math.radians(turn_deg)
             if turn == predicted:
                 continue
