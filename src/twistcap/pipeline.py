@@ -49,9 +49,9 @@ class Pipeline:
     fps
         The nominal frame rate: the time step of the stages' filters (frames may come with gaps).
 
-    Everything runs in the calling thread; decoding has a thread of its own (:class:`~twistcap.io.prefetch.
-    DecodedFrames`). The links on threads of their own were dropped: the interpreter lock made their Python
-    work cost 1.7x the CPU it takes in one thread (docs/history.md).
+    A frame's stages, the links included, run one after another in the calling thread: their Python work on
+    threads of their own would contend for the interpreter lock. Decoding has a thread of its own
+    (:class:`~twistcap.io.prefetch.DecodedFrames`).
     """
 
     def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None,

@@ -405,8 +405,8 @@ class LinkTwist:
         """A match that failed, tried again around other turns: none (the prediction is the last measured rate,
         so once the limb has slowed or turned back a search around it finds nothing), then +-10 and +-20 deg per
         frame (a fast twist when the link is first seen or seen again). The one with the most accepted flows.
-        The +-10 and +-20 deg turns are tried only when ``wide`` (the first :data:`SEARCHED_FAILURES` failures in a row): a limb
-        seen end-on fails for many frames, and six matches a frame would then cost 40 % more time for nothing."""
+        The +-10 and +-20 deg turns only when ``wide`` (the first :data:`SEARCHED_FAILURES` failures in a row):
+        a limb seen end-on fails for many frames, and six matches a frame would then cost 40 % more for nothing."""
         best = failed
         for turn_deg in (0.0, 10.0, -10.0, 20.0, -20.0) if wide else (0.0,):
             turn = math.radians(turn_deg)
