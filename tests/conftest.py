@@ -72,6 +72,23 @@ def marker_recording(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def marker_run(marker_recording, tmp_path_factory) -> Path:
+    """``twistcap run`` on the marker recording (no report), once per test process. Read-only: a test that
+    writes into a run's folder takes a copy (``copied_run``)."""
+    from twistcap.cli import main
+
+    out = tmp_path_factory.mktemp("marker_run") / "res"
+    assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
+                 str(out), "--no-report"]) == 0
+    return out
+
+
+def copied_run(run_folder: Path, root: Path) -> Path:
+    """A copy of a finished run's folder that a test may write into (exports, eval.json, a report)."""
+    return Path(shutil.copytree(run_folder, root / run_folder.name))
+
+
+@pytest.fixture(scope="session")
 def crossing_recording(tmp_path_factory) -> Path:
     """Same three colours on both arms; the wrists pass within a marker diameter of each other."""
     return make_recording(tmp_path_factory.mktemp("synth"), "crossing", frames=40, motion="crossing",

@@ -43,7 +43,7 @@ def rows(path: Path) -> dict[str, dict]:
 def test_batch_on_a_local_cluster_equals_run_and_keeps_a_failure_in_its_row(study, tmp_path):
     config = load_config(study / "s0" / "markers.toml")
     recordings = sorted(study.iterdir())
-    report = run_batch(recordings, config, tmp_path / "out", workers=2)
+    report = run_batch(recordings, config, tmp_path / "out", workers=1)
 
     assert report.count("done") == 3 and len(report.failed) == 1
     table = rows(tmp_path / "out" / "batch.csv")

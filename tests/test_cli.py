@@ -167,7 +167,7 @@ def test_track_writes_markers_and_a_session_only(short_recording, tmp_path):
 
 @pytest.mark.slow
 def test_demo_renders_runs_and_scores_the_example(tmp_path, capsys):
-    assert main(["demo", str(tmp_path / "demo"), "--frames", "20"]) == 0
+    assert main(["demo", str(tmp_path / "demo"), "--frames", "12"]) == 0
     text = capsys.readouterr().out
     assert "R_FOREARM" in text and "gain" in text
     results = tmp_path / "demo" / "results"

@@ -13,6 +13,8 @@ from twistcap.export import (camera_to_lab, read_bvh, read_c3d, read_csv_wide, r
 from twistcap.io.results import read_markers_csv, read_twist_csv
 from twistcap.kinematics import elbow_flexion_deg, fill_gaps, lowpass
 
+from .conftest import copied_run
+
 NAMES = ["A", "B", "C"]
 trajectories = arrays(np.float64, (7, 3, 3), elements=st.one_of(st.floats(-2.0, 3.0), st.just(np.nan)))
 
@@ -89,12 +91,9 @@ def _unit(v):
 
 
 @pytest.fixture(scope="module")
-def finished_run(marker_recording, tmp_path_factory):
-    """One run of the marker recording (R_WRIST hidden for 10 frames), exported in every format by the tests."""
-    out = tmp_path_factory.mktemp("export") / "res"
-    assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
-                 str(out), "--no-report"]) == 0
-    return out
+def finished_run(marker_run, tmp_path_factory):
+    """The marker recording's run (R_WRIST hidden for 10 frames), exported in every format by the tests."""
+    return copied_run(marker_run, tmp_path_factory.mktemp("export"))
 
 
 @pytest.mark.slow

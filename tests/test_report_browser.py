@@ -10,10 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twistcap import load_config, open_recording, run
 from twistcap.report import write_report
 
-from .conftest import make_recording
+from .conftest import copied_run
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is part of the test extra")
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
@@ -22,11 +21,8 @@ pytestmark = [pytest.mark.slow,
 
 
 @pytest.fixture(scope="module")
-def report_page(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("report")
-    rec = make_recording(root, "rec", frames=30)
-    run(open_recording(rec), load_config(rec / "markers.toml"), root / "out")
-    return write_report(root / "out")
+def report_page(marker_run, tmp_path_factory) -> Path:
+    return write_report(copied_run(marker_run, tmp_path_factory.mktemp("report")))
 
 
 def _canvas_png(page) -> np.ndarray:

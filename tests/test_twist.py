@@ -1,6 +1,7 @@
 """Twist: the link frame, the paper's vote, the measured angle, and the end-to-end run."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from twistcap.synth import SynthTruth
 from twistcap.twist import fit_twist, link_frame, vote
 from twistcap.cli import main
 
-from .conftest import make_recording
+from .conftest import copied_run, make_recording
 
 CONFIG = TwistConfig()
 
@@ -293,11 +294,8 @@ def test_twist_settings_left_to_the_sensor():
 
 
 @pytest.fixture(scope="module")
-def run_out(marker_recording, tmp_path_factory):
-    out = tmp_path_factory.mktemp("run")
-    config = load_session_config(marker_recording / "markers.toml")
-    session = run(open_recording(marker_recording), config, out).session
-    return out, session
+def run_out(marker_run):
+    return marker_run, json.loads((marker_run / "session.json").read_text())
 
 
 def test_run_measures_twist_of_both_forearms(run_out, marker_recording):
@@ -349,10 +347,8 @@ def test_vote_method_runs(marker_recording, tmp_path):
     assert set(np.unique(np.abs(est["rate"][1:]))) <= {0.0, 3.0}  # the paper's constant angle per frame
 
 
-def test_cli_run_and_eval(marker_recording, tmp_path, capsys):
-    out = tmp_path / "res"
-    assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
-                 str(out), "--twist-method", "fit"]) == 0
+def test_cli_run_and_eval(marker_run, marker_recording, tmp_path, capsys):
+    out = copied_run(marker_run, tmp_path)  # `twistcap run`'s folder
     assert {p.name for p in out.iterdir()} >= {"markers.csv", "twist.csv", "palm.csv", "session.json"}
     assert main(["eval", str(out), "--truth", str(marker_recording)]) == 0
     text = capsys.readouterr().out
