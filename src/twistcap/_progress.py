@@ -11,6 +11,8 @@ class Progress:
     def __init__(self, label: str, total: int | None, *, enabled: bool | None = None, unit: str = "frame") -> None:
         from tqdm import tqdm
 
+        tqdm.monitor_interval = 0  # no monitor thread: the frame decoders are forked from a single-threaded process
+
         self.bar = tqdm(total=total, desc=label, unit=unit, file=sys.stderr, dynamic_ncols=True,
                         disable=None if enabled is None else not enabled)
 

@@ -50,7 +50,7 @@ class Pipeline:
         The nominal frame rate: the time step of the stages' filters (frames may come with gaps).
 
     A frame's stages, the links included, run one after another in the calling thread: their Python work on
-    threads of their own would contend for the interpreter lock. Decoding has a thread of its own
+    threads of their own would contend for the interpreter lock. Decoding has processes (or a thread) of its own
     (:class:`~twistcap.io.prefetch.DecodedFrames`).
     """
 
@@ -117,7 +117,8 @@ class Pipeline:
 
 def process(recording: Recording, config: SessionConfig, *, twist: bool | None = None, baseline: bool = False,
             timer: StageTimer | None = None) -> Iterator[FrameResult]:
-    """Per-frame results of ``recording``, one at a time, as its frames are decoded (in a reader thread).
+    """Per-frame results of ``recording``, one at a time, as its frames are decoded (ahead, in a process or a
+    thread of their own: :class:`~twistcap.io.prefetch.DecodedFrames`).
 
     >>> import twistcap
     >>> rec = twistcap.open_recording(getfixture("example_recording"))
@@ -216,7 +217,8 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
                 collector.smooth(recording.fps)
         session = session_record(recording.describe(), config, pipeline, stats.frames, stats.quality(), ended=ended,
                                  extra={"markers_smoothed": smooth})
-        session["timing"]["decode_seconds_in_reader_thread"] = round(decoded.reader_seconds, 4)
+        session["timing"]["decode_seconds_per_reader"] = round(decoded.reader_seconds, 4)
+        session["timing"]["decoded_in"] = decoded.decoded_in
         if writer is not None:
             writer.commit(session, markers=collector.smoothed if smooth else None)
     except BaseException:
@@ -225,7 +227,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
         raise
     finally:
         results.close()
-        frames.close()  # stops the reader thread
+        frames.close()  # stops the readers
     return collector.finish(session, Path(out) if out is not None else None)
 
 

@@ -12,6 +12,7 @@ from ..types import Frame
 from .recording import Recording
 
 _DONE = object()
+MIN_FRAMES_FOR_PROCESSES = 30
 
 
 def prefetch(frames: Iterator[Frame], depth: int = 3) -> Iterator[Frame]:
@@ -71,17 +72,31 @@ def read_in_parallel(recording: Recording, positions: range, workers: int) -> It
 
 
 class DecodedFrames:
-    """The frames of a recording, decoded ahead (:func:`prefetch`). The consumer's waiting is booked in
-    ``timer`` as ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds``. Stereo
-    recordings are read by two threads (their frames cost more to build than to process)."""
+    """The frames of a recording, decoded ahead: in processes of their own where they can start
+    (:mod:`~twistcap.io.decoder`), else in a reader thread (:func:`prefetch`). The consumer's waiting is booked
+    in ``timer`` as ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds`` (per reader).
+    Stereo recordings have two readers (their frames cost more to build than to process)."""
 
     def __init__(self, recording: Recording, timer: StageTimer | None = None, *, start: int = 0,
-                 readers: int | None = None) -> None:
+                 readers: int | None = None, processes: bool | None = None) -> None:
+        from .decoder import can_decode_in_processes
+
         self.recording = recording
         self.timer = timer or StageTimer()
         self.start = start
         self.readers = readers if readers is not None else (2 if recording.stereo_q is not None else 1)
+        if processes is None:  # a short recording is read before processes would have started
+            processes = (recording.decodes_in_processes and len(recording) - start >= MIN_FRAMES_FOR_PROCESSES
+                         and can_decode_in_processes())
+        self.processes = processes
         self.reader_seconds = 0.0
+
+    @property
+    def decoded_in(self) -> str:
+        """Where the frames are decoded, e.g. "1 process", "2 threads" (session.json's ``timing``)."""
+        if self.processes:
+            return f"{self.readers} process{'es' if self.readers > 1 else ''}"
+        return f"{self.readers} thread{'s' if self.readers > 1 else ''}"
 
     def _read(self) -> Iterator[Frame]:
         positions = range(self.start, len(self.recording))
@@ -96,8 +111,18 @@ class DecodedFrames:
             self.reader_seconds += time.perf_counter() - t0
             yield frame
 
+    def _frames(self) -> Iterator[Frame]:
+        if not self.processes:
+            return prefetch(self._read())
+        from .decoder import ProcessDecoder
+
+        def book(seconds: float) -> None:
+            self.reader_seconds += seconds / self.readers
+
+        return iter(ProcessDecoder(self.recording, range(self.start, len(self.recording)), self.readers, book))
+
     def __iter__(self) -> Iterator[Frame]:
-        frames = prefetch(self._read())
+        frames = self._frames()
         try:
             while True:
                 with self.timer.stage("decode_wait"):

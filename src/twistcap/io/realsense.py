@@ -272,6 +272,7 @@ class RealSenseRecording(Recording):
     frame (not in real time). Opening it plays it through once to count and time its frames."""
 
     kind = "realsense"
+    decodes_in_processes = False  # librealsense plays back through threads of its own
 
     def __init__(self, path: str | os.PathLike) -> None:
         path = Path(path)

@@ -50,6 +50,10 @@ class Recording(abc.ABC):
     #: Stereo recordings: the 4x4 disparity-to-depth matrix of the rectified pair (None otherwise).
     stereo_q: np.ndarray | None = None
 
+    #: Whether a forked process may read this recording's frames (:mod:`~twistcap.io.decoder`); not where the
+    #: reading goes through a library's own threads (librealsense's playback).
+    decodes_in_processes: bool = True
+
     @abc.abstractmethod
     def _load(self, position: int) -> tuple:
         """(color (H, W, 3) uint8 RGB, points (H, W, 3) float32[, right (H, W, 3) uint8]) at ``position``."""

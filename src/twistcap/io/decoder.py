@@ -1,0 +1,165 @@
+"""Decoding in processes of their own, the frames handed over through shared memory.
+
+A decoder thread in the pipeline's own process contends with it for the interpreter lock: measured on a two-arm
+RGB-D recording, the pipeline's thread then needed 49 ms of CPU per frame instead of 33, and decoding 24 ms
+instead of 15. In a process of its own each keeps its own pace. Frames are not pickled back (4.6 MB each costs
+the receiver more than decoding): each decoder writes into slots of one shared-memory block, and the consumer
+copies a frame out (about a millisecond) and hands the slot back.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import time
+from multiprocessing.shared_memory import SharedMemory
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..types import Frame
+from .recording import Recording
+
+SLOTS = 3  # frames each decoder may have decoded ahead
+
+
+class _Layout:
+    """Where a slot's images lie in the shared block: colour (H, W, 3) uint8, points (H, W, 3) float32 and, for
+    stereo, the rectified right image (H, W, 3) uint8."""
+
+    def __init__(self, height: int, width: int, stereo: bool) -> None:
+        self.shape = (height, width, 3)
+        n = height * width * 3
+        self.parts = [("color", np.uint8, 0), ("points", np.float32, n)]
+        if stereo:
+            self.parts.append(("right", np.uint8, 5 * n))
+        self.slot_bytes = n * (6 if stereo else 5)
+
+    def views(self, buf, slot: int) -> dict[str, np.ndarray]:
+        base = slot * self.slot_bytes
+        return {name: np.ndarray(self.shape, dtype, buf, base + offset) for name, dtype, offset in self.parts}
+
+
+def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, layout: _Layout, first_slot: int,
+            conn) -> None:
+    """A decoder process (forked: ``shm`` is the consumer's block, mapped here too): the frames at
+    ``positions`` into slots ``first_slot ..``, a message each; then it waits to be told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the consumer decides
+    free = SLOTS
+    try:
+        for k, position in enumerate(positions):
+            while free == 0:
+                if conn.recv() is None:
+                    return
+                free += 1
+            t0 = time.perf_counter()
+            frame = recording.read(position)
+            seconds = time.perf_counter() - t0
+            if frame.color.shape != layout.shape or frame.points.shape != layout.shape:
+                raise InputError(f"{recording.path}: frame position {position} is {frame.color.shape[1]}x"
+                                 f"{frame.color.shape[0]}, the camera {layout.shape[1]}x{layout.shape[0]}")
+            slot = first_slot + k % SLOTS
+            views = layout.views(shm.buf, slot)
+            views["color"][...] = frame.color
+            views["points"][...] = frame.points
+            if "right" in views and frame.right is not None:
+                views["right"][...] = frame.right
+            del views
+            conn.send(("frame", slot, frame.index, frame.time_s, frame.right is not None, seconds))
+            free -= 1
+        while conn.recv() is not None:
+            pass
+    except (BrokenPipeError, EOFError, KeyboardInterrupt):
+        pass  # the consumer has gone
+    except BaseException as exc:  # handed to the consumer, raised there at the frame it hit
+        try:
+            conn.send(("error", exc))
+        except Exception:
+            conn.send(("error", InputError(f"{recording.path}: {exc.__class__.__name__}: {exc}")))
+
+
+def can_decode_in_processes() -> bool:
+    """Whether decoder processes can start here: forked (a spawned child would run the user's script again when
+    it has no ``if __name__ == "__main__"`` guard), and only from a process with no other threads (a fork copies
+    the locks that other threads hold, not the threads; a notebook's kernel has several)."""
+    import threading
+
+    return ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+            and not multiprocessing.current_process().daemon)  # a daemon (a Dask worker) may have no children
+
+
+class ProcessDecoder:
+    """The frames at ``positions`` in order, decoded by ``workers`` forked processes (worker i reads every
+    ``workers``-th), which start here: construct it from the process's only thread. Iterate once; ``close``
+    (or the end of the iteration) stops the workers and frees the shared block. ``book`` is told each frame's
+    decoding time (seconds)."""
+
+    def __init__(self, recording: Recording, positions: Sequence[int], workers: int = 1,
+                 book: Callable[[float], None] | None = None) -> None:
+        if not can_decode_in_processes():
+            raise RuntimeError("ProcessDecoder: no fork here (see can_decode_in_processes)")
+        self.recording = recording
+        self.positions = list(positions)
+        self.book = book
+        workers = max(1, min(workers, len(self.positions)))
+        self.layout = _Layout(recording.camera.height, recording.camera.width, recording.stereo_q is not None)
+        ctx = multiprocessing.get_context("fork")
+        self.shm = SharedMemory(create=True, size=max(1, workers * SLOTS * self.layout.slot_bytes))
+        self.conns, self.procs = [], []
+        try:
+            for i in range(workers):
+                here, there = ctx.Pipe()
+                proc = ctx.Process(target=_decode, args=(recording, self.positions[i::workers], self.shm,
+                                                         self.layout, i * SLOTS, there),
+                                   name=f"twistcap-decode-{i}", daemon=True)
+                proc.start()
+                there.close()
+                self.conns.append(here)
+                self.procs.append(proc)
+        except BaseException:
+            self.close()
+            raise
+
+    def __iter__(self) -> Iterator[Frame]:
+        try:
+            workers = len(self.conns)
+            for k, position in enumerate(self.positions):
+                i = k % workers
+                try:
+                    message = self.conns[i].recv()
+                except EOFError:
+                    self.procs[i].join(timeout=5)
+                    raise InputError(f"{self.recording.path}: the decoder process stopped at frame position "
+                                     f"{position} (exit code {self.procs[i].exitcode})") from None
+                if message[0] == "error":
+                    raise message[1]
+                _, slot, index, time_s, has_right, decode_s = message
+                views = self.layout.views(self.shm.buf, slot)
+                frame = Frame(index, time_s, views["color"].copy(), views["points"].copy(),
+                              views["right"].copy() if has_right else None)
+                del views
+                self.conns[i].send("release")  # the slot may be written again
+                if self.book is not None:
+                    self.book(decode_s)
+                yield frame
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        for conn in self.conns:
+            try:
+                conn.send(None)
+            except OSError:
+                pass
+            conn.close()
+        for proc in self.procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+        self.conns, self.procs = [], []
+        if self.shm is not None:
+            self.shm.close()
+            self.shm.unlink()
+            self.shm = None

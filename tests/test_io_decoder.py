@@ -1,0 +1,89 @@
+"""Frames decoded in processes of their own: the same frames as reading them in place, errors raised at the
+frame they hit, and no process or shared memory left behind however the reading ends."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twistcap import InputError, load_config, open_recording, run
+from twistcap.io.decoder import ProcessDecoder, can_decode_in_processes
+from twistcap.io.prefetch import DecodedFrames
+
+from .conftest import HALF_SIZE, make_recording
+
+pytestmark = pytest.mark.skipif(not can_decode_in_processes(), reason="no fork on this platform")
+
+
+def _shared_blocks() -> set[str]:
+    shm = Path("/dev/shm")
+    return {p.name for p in shm.iterdir()} if shm.is_dir() else set()
+
+
+def _assert_frames_equal(a, b):
+    assert (a.index, a.time_s) == (b.index, b.time_s)
+    np.testing.assert_array_equal(a.color, b.color)
+    np.testing.assert_array_equal(a.points, b.points)  # NaN where depth is invalid, in the same places
+    assert (a.right is None) == (b.right is None)
+    if a.right is not None:
+        np.testing.assert_array_equal(a.right, b.right)
+
+
+@pytest.mark.parametrize("stereo, workers", [(False, 1), (False, 2), (True, 2)])
+def test_frames_from_decoder_processes_are_the_recordings_frames(tmp_path, stereo, workers):
+    rec = open_recording(make_recording(tmp_path, "rec", frames=7, stereo=stereo,
+                                        **({} if stereo else HALF_SIZE)))
+    before = _shared_blocks()
+    frames = list(ProcessDecoder(rec, range(1, 7), workers))
+    assert len(frames) == 6
+    for position, frame in zip(range(1, 7), frames):
+        _assert_frames_equal(frame, rec.read(position))
+    assert multiprocessing.active_children() == []
+    assert _shared_blocks() == before
+
+
+def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(tmp_path):
+    path = make_recording(tmp_path, "rec", frames=8, **HALF_SIZE)
+    (path / "color" / "000005.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 20)
+    rec = open_recording(path)
+    before = _shared_blocks()
+    seen = []
+    with pytest.raises(InputError, match=r"color/000005.png"):
+        for frame in ProcessDecoder(rec, range(len(rec))):
+            seen.append(frame.index)
+    assert seen == [0, 1, 2, 3, 4]
+    assert multiprocessing.active_children() == []
+    assert _shared_blocks() == before
+
+
+def test_a_reading_stopped_early_stops_its_decoders(tmp_path):
+    rec = open_recording(make_recording(tmp_path, "rec", frames=12, **HALF_SIZE))
+    before = _shared_blocks()
+    frames = iter(ProcessDecoder(rec, range(len(rec))))
+    assert next(frames).index == 0  # the decoder is ahead by its slots, blocked on the next free one
+    frames.close()
+    assert multiprocessing.active_children() == []
+    assert _shared_blocks() == before
+
+
+def test_run_gives_the_same_files_whether_frames_are_decoded_in_processes_or_a_thread(tmp_path):
+    path = make_recording(tmp_path, "rec", frames=32, **HALF_SIZE)  # long enough for decoder processes
+    rec, config = open_recording(path), load_config(path / "markers.toml")
+    assert DecodedFrames(rec).processes
+    in_processes = run(rec, config, tmp_path / "processes").session
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)  # with a second thread running, nothing is forked
+    other.start()
+    try:
+        assert not DecodedFrames(rec).processes
+        in_thread = run(rec, config, tmp_path / "thread").session
+    finally:
+        stop.set()
+        other.join()
+    assert (in_processes["timing"]["decoded_in"], in_thread["timing"]["decoded_in"]) == ("1 process", "1 thread")
+    for name in ("markers.csv", "twist.csv", "palm.csv"):
+        assert (tmp_path / "processes" / name).read_bytes() == (tmp_path / "thread" / name).read_bytes(), name
