@@ -16,7 +16,18 @@ from twistcap.io.prefetch import DecodedFrames
 
 from .conftest import HALF_SIZE, make_recording
 
-pytestmark = pytest.mark.skipif(not can_decode_in_processes(), reason="no fork on this platform")
+pytestmark = pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork here")
+
+
+def where_it_can_fork(check, *args):
+    """``check(*args)`` here when this process may fork (it has no other thread), else in a fresh interpreter:
+    a test before it in this worker may have left threads behind (Dask's client does)."""
+    if can_decode_in_processes():
+        return check(*args)
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(check, *args).result()
 
 
 def _shared_blocks() -> set[str]:
@@ -35,6 +46,10 @@ def _assert_frames_equal(a, b):
 
 @pytest.mark.parametrize("stereo, workers", [(False, 1), (False, 2), (True, 2)])
 def test_frames_from_decoder_processes_are_the_recordings_frames(tmp_path, stereo, workers):
+    where_it_can_fork(_check_frames_equal_the_recordings, tmp_path, stereo, workers)
+
+
+def _check_frames_equal_the_recordings(tmp_path, stereo, workers):
     rec = open_recording(make_recording(tmp_path, "rec", frames=7, stereo=stereo,
                                         **({} if stereo else HALF_SIZE)))
     before = _shared_blocks()
@@ -47,6 +62,10 @@ def test_frames_from_decoder_processes_are_the_recordings_frames(tmp_path, stere
 
 
 def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(tmp_path):
+    where_it_can_fork(_check_a_damaged_frame, tmp_path)
+
+
+def _check_a_damaged_frame(tmp_path):
     path = make_recording(tmp_path, "rec", frames=8, **HALF_SIZE)
     (path / "color" / "000005.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 20)
     rec = open_recording(path)
@@ -61,6 +80,10 @@ def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(tmp_p
 
 
 def test_a_reading_stopped_early_stops_its_decoders(tmp_path):
+    where_it_can_fork(_check_stopped_early, tmp_path)
+
+
+def _check_stopped_early(tmp_path):
     rec = open_recording(make_recording(tmp_path, "rec", frames=12, **HALF_SIZE))
     before = _shared_blocks()
     frames = iter(ProcessDecoder(rec, range(len(rec))))
@@ -71,6 +94,10 @@ def test_a_reading_stopped_early_stops_its_decoders(tmp_path):
 
 
 def test_run_gives_the_same_files_whether_frames_are_decoded_in_processes_or_a_thread(tmp_path):
+    where_it_can_fork(_check_run_either_way, tmp_path)
+
+
+def _check_run_either_way(tmp_path):
     path = make_recording(tmp_path, "rec", frames=32, **HALF_SIZE)  # long enough for decoder processes
     rec, config = open_recording(path), load_config(path / "markers.toml")
     assert DecodedFrames(rec).processes
@@ -87,3 +114,18 @@ def test_run_gives_the_same_files_whether_frames_are_decoded_in_processes_or_a_t
     assert (in_processes["timing"]["decoded_in"], in_thread["timing"]["decoded_in"]) == ("1 process", "1 thread")
     for name in ("markers.csv", "twist.csv", "palm.csv"):
         assert (tmp_path / "processes" / name).read_bytes() == (tmp_path / "thread" / name).read_bytes(), name
+
+
+def test_a_decoder_that_dies_is_one_clear_error(tmp_path):
+    where_it_can_fork(_check_a_killed_decoder, tmp_path)
+
+
+def _check_a_killed_decoder(tmp_path):
+    rec = open_recording(make_recording(tmp_path, "rec", frames=12, **HALF_SIZE))
+    decoder = ProcessDecoder(rec, range(len(rec)))
+    frames = iter(decoder)
+    next(frames)
+    decoder.procs[0].kill()  # as the kernel's out-of-memory killer would
+    with pytest.raises(InputError, match=r"the decoder process stopped at frame position \d+ \(exit code -9\)"):
+        list(frames)
+    assert multiprocessing.active_children() == []

@@ -128,10 +128,8 @@ class ProcessDecoder:
                 i = k % workers
                 try:
                     message = self.conns[i].recv()
-                except EOFError:
-                    self.procs[i].join(timeout=5)
-                    raise InputError(f"{self.recording.path}: the decoder process stopped at frame position "
-                                     f"{position} (exit code {self.procs[i].exitcode})") from None
+                except (EOFError, OSError):  # closed or reset: the process has gone
+                    raise self._stopped(i, position) from None
                 if message[0] == "error":
                     raise message[1]
                 _, slot, index, time_s, has_right, decode_s = message
@@ -139,12 +137,20 @@ class ProcessDecoder:
                 frame = Frame(index, time_s, views["color"].copy(), views["points"].copy(),
                               views["right"].copy() if has_right else None)
                 del views
-                self.conns[i].send("release")  # the slot may be written again
+                try:
+                    self.conns[i].send("release")  # the slot may be written again
+                except OSError:
+                    raise self._stopped(i, position) from None
                 if self.book is not None:
                     self.book(decode_s)
                 yield frame
         finally:
             self.close()
+
+    def _stopped(self, worker: int, position: int) -> InputError:
+        self.procs[worker].join(timeout=5)
+        return InputError(f"{self.recording.path}: the decoder process stopped at frame position {position} "
+                          f"(exit code {self.procs[worker].exitcode})")
 
     def close(self) -> None:
         for conn in self.conns:
