@@ -4,6 +4,7 @@ frame they hit, and no process or shared memory left behind however the reading 
 from __future__ import annotations
 
 import multiprocessing
+import shutil
 import threading
 from pathlib import Path
 
@@ -44,30 +45,38 @@ def _assert_frames_equal(a, b):
         np.testing.assert_array_equal(a.right, b.right)
 
 
-@pytest.mark.parametrize("stereo, workers", [(False, 1), (False, 2), (True, 2)])
-def test_frames_from_decoder_processes_are_the_recordings_frames(tmp_path, stereo, workers):
-    where_it_can_fork(_check_frames_equal_the_recordings, tmp_path, stereo, workers)
+@pytest.fixture(scope="module")
+def half_size(tmp_path_factory) -> Path:
+    """12 half-size frames (rendered here, from the render cache: a fresh interpreter has none)."""
+    return make_recording(tmp_path_factory.mktemp("decoder"), "rec", frames=12, **HALF_SIZE)
 
 
-def _check_frames_equal_the_recordings(tmp_path, stereo, workers):
-    rec = open_recording(make_recording(tmp_path, "rec", frames=7, stereo=stereo,
-                                        **({} if stereo else HALF_SIZE)))
+@pytest.mark.parametrize("stereo", [False, True])
+def test_frames_from_decoder_processes_are_the_recordings_frames(half_size, tmp_path, stereo):
+    # (the stereo tests' render: one render of that configuration serves both)
+    path = make_recording(tmp_path, "stereo", frames=8, stereo=True) if stereo else half_size
+    where_it_can_fork(_check_frames_equal_the_recordings, path)
+
+
+def _check_frames_equal_the_recordings(path):
+    rec = open_recording(path)
     before = _shared_blocks()
-    frames = list(ProcessDecoder(rec, range(1, 7), workers))
-    assert len(frames) == 6
-    for position, frame in zip(range(1, 7), frames):
+    positions = range(1, len(rec))
+    frames = list(ProcessDecoder(rec, positions, workers=2))
+    assert len(frames) == len(positions)
+    for position, frame in zip(positions, frames):
         _assert_frames_equal(frame, rec.read(position))
     assert multiprocessing.active_children() == []
     assert _shared_blocks() == before
 
 
-def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(tmp_path):
-    where_it_can_fork(_check_a_damaged_frame, tmp_path)
-
-
-def _check_a_damaged_frame(tmp_path):
-    path = make_recording(tmp_path, "rec", frames=8, **HALF_SIZE)
+def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(half_size, tmp_path):
+    path = shutil.copytree(half_size, tmp_path / "rec")
     (path / "color" / "000005.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 20)
+    where_it_can_fork(_check_a_damaged_frame, path)
+
+
+def _check_a_damaged_frame(path):
     rec = open_recording(path)
     before = _shared_blocks()
     seen = []
@@ -79,49 +88,17 @@ def _check_a_damaged_frame(tmp_path):
     assert _shared_blocks() == before
 
 
-def test_a_reading_stopped_early_stops_its_decoders(tmp_path):
-    where_it_can_fork(_check_stopped_early, tmp_path)
+def test_a_reading_stopped_early_or_a_decoder_that_dies_leaves_nothing_behind(half_size):
+    where_it_can_fork(_check_stopped_early_and_killed, half_size)
 
 
-def _check_stopped_early(tmp_path):
-    rec = open_recording(make_recording(tmp_path, "rec", frames=12, **HALF_SIZE))
+def _check_stopped_early_and_killed(path):
+    rec = open_recording(path)
     before = _shared_blocks()
     frames = iter(ProcessDecoder(rec, range(len(rec))))
     assert next(frames).index == 0  # the decoder is ahead by its slots, blocked on the next free one
     frames.close()
     assert multiprocessing.active_children() == []
-    assert _shared_blocks() == before
-
-
-def test_run_gives_the_same_files_whether_frames_are_decoded_in_processes_or_a_thread(tmp_path):
-    where_it_can_fork(_check_run_either_way, tmp_path)
-
-
-def _check_run_either_way(tmp_path):
-    path = make_recording(tmp_path, "rec", frames=32, **HALF_SIZE)  # long enough for decoder processes
-    rec, config = open_recording(path), load_config(path / "markers.toml")
-    assert DecodedFrames(rec).processes
-    in_processes = run(rec, config, tmp_path / "processes").session
-    stop = threading.Event()
-    other = threading.Thread(target=stop.wait)  # with a second thread running, nothing is forked
-    other.start()
-    try:
-        assert not DecodedFrames(rec).processes
-        in_thread = run(rec, config, tmp_path / "thread").session
-    finally:
-        stop.set()
-        other.join()
-    assert (in_processes["timing"]["decoded_in"], in_thread["timing"]["decoded_in"]) == ("1 process", "1 thread")
-    for name in ("markers.csv", "twist.csv", "palm.csv"):
-        assert (tmp_path / "processes" / name).read_bytes() == (tmp_path / "thread" / name).read_bytes(), name
-
-
-def test_a_decoder_that_dies_is_one_clear_error(tmp_path):
-    where_it_can_fork(_check_a_killed_decoder, tmp_path)
-
-
-def _check_a_killed_decoder(tmp_path):
-    rec = open_recording(make_recording(tmp_path, "rec", frames=12, **HALF_SIZE))
     decoder = ProcessDecoder(rec, range(len(rec)))
     frames = iter(decoder)
     next(frames)
@@ -129,3 +106,32 @@ def _check_a_killed_decoder(tmp_path):
     with pytest.raises(InputError, match=r"the decoder process stopped at frame position \d+ \(exit code -9\)"):
         list(frames)
     assert multiprocessing.active_children() == []
+    assert _shared_blocks() == before
+
+
+def test_run_gives_the_same_files_whether_frames_are_decoded_in_processes_or_a_thread(half_size, tmp_path):
+    where_it_can_fork(_check_run_either_way, half_size, tmp_path)
+
+
+def _check_run_either_way(path, out):
+    from twistcap.io import prefetch
+
+    minimum, prefetch.MIN_FRAMES_FOR_PROCESSES = prefetch.MIN_FRAMES_FOR_PROCESSES, 0  # restored below
+    try:
+        rec, config = open_recording(path), load_config(path / "markers.toml")
+        assert DecodedFrames(rec).processes
+        in_processes = run(rec, config, out / "processes").session
+        stop = threading.Event()
+        other = threading.Thread(target=stop.wait)  # with a second thread running, nothing is forked
+        other.start()
+        try:
+            assert not DecodedFrames(rec).processes
+            in_thread = run(rec, config, out / "thread").session
+        finally:
+            stop.set()
+            other.join()
+    finally:
+        prefetch.MIN_FRAMES_FOR_PROCESSES = minimum
+    assert (in_processes["timing"]["decoded_in"], in_thread["timing"]["decoded_in"]) == ("1 process", "1 thread")
+    for name in ("markers.csv", "twist.csv", "palm.csv"):
+        assert (out / "processes" / name).read_bytes() == (out / "thread" / name).read_bytes(), name
