@@ -153,7 +153,7 @@ def speed(settings: dict, tag: str, repeats: int = 3) -> dict:
             if which == "measured":
                 timing = session["timing"]
     med = {k: statistics.median(v) for k, v in fps.items()}
-    print(f"\nrun speed (0.6 Hz, 180 frames, decoding in a reader thread), median of {repeats} interleaved runs: "
+    print(f"\nrun speed (0.6 Hz, 180 frames, PNG decoding included), median of {repeats} interleaved runs: "
           f"{med['measured']:.1f} frames/s, {med['measured'] / med['baseline']:.2f}x the baseline "
           f"{SPEED_BASELINE or 'defaults'} ({med['baseline']:.1f}); ms per frame in the last run: "
           + ", ".join(f"{k} {v:.2f}" for k, v in timing["ms_per_frame"].items()))
