@@ -31,9 +31,16 @@ def where_it_can_fork(check, *args):
         return pool.submit(check, *args).result()
 
 
-def _shared_blocks() -> set[str]:
-    shm = Path("/dev/shm")
-    return {p.name for p in shm.iterdir()} if shm.is_dir() else set()
+def _started(decoder: ProcessDecoder) -> tuple[list, str]:
+    """What the decoder started: its processes and its shared block's name."""
+    return list(decoder.procs), decoder.shm.name
+
+
+def _gone(started: tuple[list, str]) -> bool:
+    """Those processes have stopped and that block is unlinked (only its name is looked for: tests in other
+    workers make blocks of their own meanwhile)."""
+    procs, name = started
+    return not any(p.is_alive() for p in procs) and not Path("/dev/shm", name).exists()
 
 
 def _assert_frames_equal(a, b):
@@ -60,14 +67,14 @@ def test_frames_from_decoder_processes_are_the_recordings_frames(half_size, tmp_
 
 def _check_frames_equal_the_recordings(path):
     rec = open_recording(path)
-    before = _shared_blocks()
     positions = range(1, len(rec))
-    frames = list(ProcessDecoder(rec, positions, workers=2))
+    decoder = ProcessDecoder(rec, positions, workers=2)
+    started = _started(decoder)
+    frames = list(decoder)
     assert len(frames) == len(positions)
     for position, frame in zip(positions, frames):
         _assert_frames_equal(frame, rec.read(position))
-    assert multiprocessing.active_children() == []
-    assert _shared_blocks() == before
+    assert _gone(started)
 
 
 def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(half_size, tmp_path):
@@ -78,14 +85,14 @@ def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(half_
 
 def _check_a_damaged_frame(path):
     rec = open_recording(path)
-    before = _shared_blocks()
+    decoder = ProcessDecoder(rec, range(len(rec)))
+    started = _started(decoder)
     seen = []
     with pytest.raises(InputError, match=r"color/000005.png"):
-        for frame in ProcessDecoder(rec, range(len(rec))):
+        for frame in decoder:
             seen.append(frame.index)
     assert seen == [0, 1, 2, 3, 4]
-    assert multiprocessing.active_children() == []
-    assert _shared_blocks() == before
+    assert _gone(started)
 
 
 def test_a_reading_stopped_early_or_a_decoder_that_dies_leaves_nothing_behind(half_size):
@@ -94,19 +101,20 @@ def test_a_reading_stopped_early_or_a_decoder_that_dies_leaves_nothing_behind(ha
 
 def _check_stopped_early_and_killed(path):
     rec = open_recording(path)
-    before = _shared_blocks()
-    frames = iter(ProcessDecoder(rec, range(len(rec))))
+    stopped = ProcessDecoder(rec, range(len(rec)))
+    started = _started(stopped)
+    frames = iter(stopped)
     assert next(frames).index == 0  # the decoder is ahead by its slots, blocked on the next free one
     frames.close()
-    assert multiprocessing.active_children() == []
-    decoder = ProcessDecoder(rec, range(len(rec)))
-    frames = iter(decoder)
+    assert _gone(started)
+    killed = ProcessDecoder(rec, range(len(rec)))
+    started = _started(killed)
+    frames = iter(killed)
     next(frames)
-    decoder.procs[0].kill()  # as the kernel's out-of-memory killer would
+    killed.procs[0].kill()  # as the kernel's out-of-memory killer would
     with pytest.raises(InputError, match=r"the decoder process stopped at frame position \d+ \(exit code -9\)"):
         list(frames)
-    assert multiprocessing.active_children() == []
-    assert _shared_blocks() == before
+    assert _gone(started)
 
 
 def test_run_gives_the_same_files_whether_frames_are_decoded_in_processes_or_a_thread(half_size, tmp_path):
