@@ -45,6 +45,8 @@ def _gone(started: tuple[list, str]) -> bool:
 
 def _assert_frames_equal(a, b):
     assert (a.index, a.time_s) == (b.index, b.time_s)
+    # read-only, as Recording.read gives them: numba compiles a kernel again for writable arrays, mid-capture
+    assert not a.color.flags.writeable and not a.points.flags.writeable
     np.testing.assert_array_equal(a.color, b.color)
     np.testing.assert_array_equal(a.points, b.points)  # NaN where depth is invalid, in the same places
     assert (a.right is None) == (b.right is None)

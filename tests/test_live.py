@@ -73,12 +73,16 @@ def test_a_slow_pipeline_drops_frames_and_keeps_the_cameras_frame_numbers(replay
 
 def test_replay_keeps_up_when_the_pipeline_does_and_records_what_it_captured(replay_recording, tmp_path):
     config = load_config(replay_recording / "markers.toml")
+    # Every kernel this scene's frames reach loaded first (a fresh clone's first call of a kernel that the live
+    # warm-up did not reach compiles it, mid-capture).
+    run(open_recording(replay_recording), config)
     # A quarter of real time on half-size frames: room to spare even when other tests load both cores (at half
     # real time, four test workers on two cores made it drop frames).
     result = capture(ReplaySource(open_recording(replay_recording), speed=0.25), config, tmp_path / "out",
                      record=tmp_path / "copy")
     live = result.session["live"]
-    assert live["frames_dropped"] <= 4
+    frames, *_ = read_markers_csv(tmp_path / "out" / "markers.csv")
+    assert live["frames_dropped"] <= 4, f"dropped: {sorted(set(range(40)) - set(frames.tolist()))}"
     assert live["latency_ms"]["median"] < 400  # one frame's processing; a queue would reach seconds
     assert live["recording"]["frames"] == 40
     copy = open_recording(tmp_path / "copy")
@@ -255,6 +259,40 @@ def test_realsense_live_path_and_its_recording_read_back_by_run(tmp_path):
     from_bag = run(played, config, tmp_path / "from_bag")
     from_folder = run(recording, config, tmp_path / "from_folder")
     np.testing.assert_allclose(from_bag.markers, from_folder.markers, atol=1e-4, equal_nan=True)  # 0.1 mm
+
+
+WARMED_UP_CAPTURE = """
+import sys
+from pathlib import Path
+import numba
+from twistcap import load_config, open_recording
+from twistcap._warmup import warm_up
+from twistcap.live import ReplaySource, capture
+
+def compiled():
+    import twistcap.flow._hch_kernels, twistcap.flow._lk_kernels, twistcap.flow._coherence_kernels
+    import twistcap.markers._kernels, twistcap.twist._kernels
+    modules = [twistcap.flow._hch_kernels, twistcap.flow._lk_kernels, twistcap.flow._coherence_kernels,
+               twistcap.markers._kernels, twistcap.twist._kernels]
+    return {(m.__name__, n, str(sig)) for m in modules for n, f in vars(m).items()
+            if hasattr(f, "signatures") for sig in f.signatures}
+
+rec = Path(sys.argv[1])
+warm_up()
+before = compiled()
+capture(ReplaySource(open_recording(rec), speed=8.0), load_config(rec / "markers.toml"), sys.argv[2])
+print(sorted(compiled() - before))
+"""
+
+
+def test_after_the_warm_up_a_capture_compiles_no_kernel(replay_recording, tmp_path):
+    """Each kernel variant a capture reaches is loaded by the warm-up: one compiled mid-capture (a frame array
+    handed over writable instead of read-only, a one-row column contiguous instead of strided) cost a fresh
+    install's first capture half a second, and its frames."""
+    out = subprocess.run([sys.executable, "-c", WARMED_UP_CAPTURE, str(replay_recording), str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
 def test_the_warm_up_renders_its_example_once_into_the_users_cache(tmp_path, monkeypatch):

@@ -134,7 +134,9 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         # End point: the plane of the neighbourhood at the nearest pixel, met by the sub-pixel viewing ray.
         near = np.rint(end_uv[sel]).astype(np.int64)
         planes = np.empty((len(near), 6))
-        HK.fit_planes(ff_b.points, ff_b.fx, near[:, 0], near[:, 1], hc.radius_m, hc.min_points, planes)
+        # contiguous columns: a one-row column is contiguous anyway, and numba would compile a second variant
+        HK.fit_planes(ff_b.points, ff_b.fx, np.ascontiguousarray(near[:, 0]), np.ascontiguousarray(near[:, 1]),
+                      hc.radius_m, hc.min_points, planes)
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
         end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
     start_sigma = end_sigma = np.full(M, np.nan)  # depth standard deviations: known on stereo frames
@@ -315,7 +317,8 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     planes_b = np.full((len(ends), 6), np.nan)
     if use:
         a = anchor.astype(np.int64)
-        HK.fit_planes(ff_b.points, ff_b.fx, a[:, 0], a[:, 1], config.hch.radius_m, config.hch.min_points, planes_b)
+        HK.fit_planes(ff_b.points, ff_b.fx, np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1]),
+                      config.hch.radius_m, config.hch.min_points, planes_b)  # (contiguous: as above)
     LK.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
                 planes_b, use, config.lk_gain)

@@ -134,9 +134,12 @@ class ProcessDecoder:
                     raise message[1]
                 _, slot, index, time_s, has_right, decode_s = message
                 views = self.layout.views(self.shm.buf, slot)
-                frame = Frame(index, time_s, views["color"].copy(), views["points"].copy(),
-                              views["right"].copy() if has_right else None)
+                names = ("color", "points", "right") if has_right else ("color", "points")
+                arrays = [views[name].copy() for name in names]
                 del views
+                for array in arrays:
+                    array.setflags(write=False)  # as Recording.read gives them (and numba compiled them for)
+                frame = Frame(index, time_s, *arrays)
                 try:
                     self.conns[i].send("release")  # the slot may be written again
                 except OSError:
