@@ -270,10 +270,9 @@ from twistcap._warmup import warm_up
 from twistcap.live import ReplaySource, capture
 
 def compiled():
-    import twistcap.flow._hch_kernels, twistcap.flow._lk_kernels, twistcap.flow._coherence_kernels
-    import twistcap.markers._kernels, twistcap.twist._kernels
-    modules = [twistcap.flow._hch_kernels, twistcap.flow._lk_kernels, twistcap.flow._coherence_kernels,
-               twistcap.markers._kernels, twistcap.twist._kernels]
+    import importlib
+    from twistcap._warmup import KERNEL_MODULES
+    modules = [importlib.import_module("twistcap." + m.removesuffix(".py").replace("/", ".")) for m in KERNEL_MODULES]
     return {(m.__name__, n, str(sig)) for m in modules for n, f in vars(m).items()
             if hasattr(f, "signatures") for sig in f.signatures}
 

@@ -134,9 +134,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
         # End point: the plane of the neighbourhood at the nearest pixel, met by the sub-pixel viewing ray.
         near = np.rint(end_uv[sel]).astype(np.int64)
         planes = np.empty((len(near), 6))
-        # contiguous columns: a one-row column is contiguous anyway, and numba would compile a second variant
-        HK.fit_planes(ff_b.points, ff_b.fx, np.ascontiguousarray(near[:, 0]), np.ascontiguousarray(near[:, 1]),
-                      hc.radius_m, hc.min_points, planes)
+        _fit_planes(ff_b, near, hc, planes)
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
         end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
     start_sigma = end_sigma = np.full(M, np.nan)  # depth standard deviations: known on stereo frames
@@ -148,6 +146,13 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     if config.coherence_px > 0:
         valid &= coherent(start, end_uv - pixels, valid, config.coherence_px, config.coherence_neighbours)
     return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv, start_sigma, end_sigma)
+
+
+def _fit_planes(ff: FlowFrame, pixels: np.ndarray, hch, out: np.ndarray) -> None:
+    """``out`` (N, 6): the local plane of ``ff``'s points around each of the (N, 2) int64 ``pixels``."""
+    # contiguous columns: a one-row column is contiguous anyway, and numba would compile a second variant
+    HK.fit_planes(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
+                  hch.radius_m, hch.min_points, out)
 
 
 def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int, depth_tol_m: float
@@ -317,8 +322,7 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     planes_b = np.full((len(ends), 6), np.nan)
     if use:
         a = anchor.astype(np.int64)
-        HK.fit_planes(ff_b.points, ff_b.fx, np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1]),
-                      config.hch.radius_m, config.hch.min_points, planes_b)  # (contiguous: as above)
+        _fit_planes(ff_b, a, config.hch, planes_b)
     LK.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
                 planes_b, use, config.lk_gain)

@@ -73,13 +73,15 @@ def read_in_parallel(recording: Recording, positions: range, workers: int) -> It
 
 class DecodedFrames:
     """The frames of a recording, decoded ahead: in processes of their own where they can start
-    (:mod:`~twistcap.io.decoder`), else in a reader thread (:func:`prefetch`). The consumer's waiting is booked
-    in ``timer`` as ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds`` (per reader).
-    Stereo recordings have two readers (their frames cost more to build than to process)."""
+    (:mod:`~twistcap.io.decoder`), else in a reader thread (:func:`prefetch`). The processes start here, so
+    construct it in the thread that is the process's only one and iterate it anywhere; :meth:`close` stops the
+    readers (the end of an iteration does too). The consumer's waiting is booked in ``timer`` as
+    ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds`` (per reader). Stereo
+    recordings have two readers (their frames cost more to build than to process)."""
 
     def __init__(self, recording: Recording, timer: StageTimer | None = None, *, start: int = 0,
                  readers: int | None = None, processes: bool | None = None) -> None:
-        from .decoder import can_decode_in_processes
+        from .decoder import ProcessDecoder, can_decode_in_processes
 
         self.recording = recording
         self.timer = timer or StageTimer()
@@ -90,6 +92,8 @@ class DecodedFrames:
                          and can_decode_in_processes())
         self.processes = processes
         self.reader_seconds = 0.0
+        self._decoder = ProcessDecoder(recording, range(start, len(recording)), self.readers, self._book) \
+            if processes else None
 
     @property
     def decoded_in(self) -> str:
@@ -97,6 +101,9 @@ class DecodedFrames:
         if self.processes:
             return f"{self.readers} process{'es' if self.readers > 1 else ''}"
         return f"{self.readers} thread{'s' if self.readers > 1 else ''}"
+
+    def _book(self, seconds: float) -> None:
+        self.reader_seconds += seconds / self.readers
 
     def _read(self) -> Iterator[Frame]:
         positions = range(self.start, len(self.recording))
@@ -111,18 +118,8 @@ class DecodedFrames:
             self.reader_seconds += time.perf_counter() - t0
             yield frame
 
-    def _frames(self) -> Iterator[Frame]:
-        if not self.processes:
-            return prefetch(self._read())
-        from .decoder import ProcessDecoder
-
-        def book(seconds: float) -> None:
-            self.reader_seconds += seconds / self.readers
-
-        return iter(ProcessDecoder(self.recording, range(self.start, len(self.recording)), self.readers, book))
-
     def __iter__(self) -> Iterator[Frame]:
-        frames = self._frames()
+        frames = iter(self._decoder) if self._decoder is not None else prefetch(self._read())
         try:
             while True:
                 with self.timer.stage("decode_wait"):
@@ -132,3 +129,9 @@ class DecodedFrames:
                 yield frame
         finally:
             frames.close()
+            self.close()
+
+    def close(self) -> None:
+        """Stop the decoder processes (if any), also when the frames were never iterated."""
+        if self._decoder is not None:
+            self._decoder.close()

@@ -83,30 +83,19 @@ class ReplaySource(Source):
         self.camera, self.fps, self.stereo_q = recording.camera, recording.fps, recording.stereo_q
         self.speed = speed
         self.late = 0  # frames decoded after their due time (the source itself could not keep up)
-        self._decoder = None
+        self._decoded = None
 
     def start(self, slot: LatestSlot, tap: Tap | None = None) -> None:
-        from ..io.decoder import ProcessDecoder, can_decode_in_processes
+        from ..io.prefetch import DecodedFrames
 
-        rec = self.recording
-        # A stereo recording's frames take longer to build than one core gives them: two readers. In processes
-        # of their own where they can start (forked before the replay's thread), so that decoding does not
-        # contend with the pipeline for the interpreter lock.
-        readers = 2 if rec.stereo_q is not None else 1
-        self._decoder = ProcessDecoder(rec, range(len(rec)), readers) \
-            if rec.decodes_in_processes and can_decode_in_processes() else None
+        # Decoded ahead, in processes of their own where they can start: forked here, before the replay's
+        # thread, so that decoding does not contend with the pipeline for the interpreter lock.
+        self._decoded = DecodedFrames(self.recording)
         super().start(slot, tap)
 
     def _run(self) -> None:
-        from ..io.prefetch import prefetch, read_in_parallel
-
         t0 = None
-        rec = self.recording
-        if self._decoder is not None:
-            frames = iter(self._decoder)
-        else:
-            frames = prefetch(read_in_parallel(rec, range(len(rec)), 2) if rec.stereo_q is not None else
-                              rec.frames(), depth=4)
+        frames = iter(self._decoded)
         try:
             for frame in frames:
                 if self._stop.is_set():
@@ -121,9 +110,8 @@ class ReplaySource(Source):
                     self.late += wait < -0.5 / self.fps
                 self._deliver(frame)
         finally:
-            frames.close()
-            if self._decoder is not None:
-                self._decoder.close()
+            frames.close()  # stops a reader thread
+            self._decoded.close()  # and decoder processes, also when no frame was read
 
     def describe(self) -> dict:
         return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind,
