@@ -23,6 +23,25 @@ def test_minimal_rotation_maps_a_to_b_and_fixes_their_normal(a, b):
         assert np.allclose(R @ n, n, atol=1e-9)
 
 
+@settings(max_examples=50, deadline=None)
+@given(a=unit, b=unit, angle=st.floats(-3.0, 3.0))
+def test_one_vector_gives_what_the_batched_helpers_give(a, b, angle):
+    # A single 3-vector takes a scalar path (per-frame speed); it must agree with the array path.
+    np.testing.assert_array_equal(normalize(3.0 * a), normalize((3.0 * a)[None])[0])
+    np.testing.assert_allclose(minimal_rotation(a, b), minimal_rotation(a[None], b[None])[0], atol=1e-14)
+    np.testing.assert_allclose(axis_angle_matrix(a, angle), axis_angle_matrix(a[None], np.array([angle]))[0],
+                               atol=1e-15)
+
+
+def test_one_vector_edge_cases():
+    assert np.isnan(normalize(np.zeros(3))).all()
+    x = np.array([1.0, 0.0, 0.0])
+    half_turn = minimal_rotation(x, -x)  # antiparallel: a half turn about some perpendicular axis
+    np.testing.assert_allclose(half_turn @ x, -x, atol=1e-12)
+    np.testing.assert_allclose(half_turn, minimal_rotation(x[None], -x[None])[0], atol=1e-15)
+    np.testing.assert_allclose(minimal_rotation(x, x), np.eye(3), atol=1e-15)
+
+
 def test_signed_angle_right_hand_rule():
     assert signed_angle(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0])) == pytest.approx(np.pi / 2)
     assert signed_angle(np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, -1.0])) == pytest.approx(-np.pi / 2)

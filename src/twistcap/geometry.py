@@ -8,6 +8,8 @@ twist is the sum of increments from frame 0.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _EPS = 1e-12
@@ -16,6 +18,9 @@ _EPS = 1e-12
 def normalize(v: np.ndarray, axis: int = -1) -> np.ndarray:
     """Unit vectors along ``axis``; zero vectors become NaN."""
     v = np.asarray(v, dtype=np.float64)
+    if v.shape == (3,):  # one vector, the per-frame case: scalar arithmetic, the same sums as the array path
+        n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        return v / n if n > _EPS else np.full(3, np.nan)
     n = np.linalg.norm(v, axis=axis, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > _EPS, v / n, np.nan)
@@ -24,6 +29,8 @@ def normalize(v: np.ndarray, axis: int = -1) -> np.ndarray:
 def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
     """Rotation matrices (..., 3, 3) for unit ``axis`` (..., 3) and ``angle`` (...) radians (Rodrigues)."""
     axis = np.asarray(axis, dtype=np.float64)
+    if axis.shape == (3,) and np.ndim(angle) == 0:
+        return _axis_angle_matrix3(float(axis[0]), float(axis[1]), float(axis[2]), float(angle))
     angle = np.asarray(angle, dtype=np.float64)
     x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
     c, s = np.cos(angle), np.sin(angle)
@@ -48,12 +55,37 @@ def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     a = normalize(a)
     b = normalize(b)
+    if a.shape == b.shape == (3,):
+        return _minimal_rotation3(a, b)
     cross = np.cross(a, b)
     sin = np.linalg.norm(cross, axis=-1)
     cos = np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)
     angle = np.arctan2(sin, cos)
     axis = np.where((sin > 1e-12)[..., None], cross / np.maximum(sin, 1e-300)[..., None], _any_perpendicular(a))
     return axis_angle_matrix(axis, angle)
+
+
+def _axis_angle_matrix3(x: float, y: float, z: float, angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    C = 1 - c
+    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
+
+
+def _minimal_rotation3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`minimal_rotation` of two unit 3-vectors in scalar arithmetic (it runs several times per frame
+    and link, where NumPy's per-call overhead cost more than the arithmetic)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    sin = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    cos = min(max(a0 * b0 + a1 * b1 + a2 * b2, -1.0), 1.0)
+    if sin > 1e-12:
+        axis = (c0 / sin, c1 / sin, c2 / sin)
+    else:
+        axis = tuple(_any_perpendicular(np.array([a0, a1, a2])))
+    return _axis_angle_matrix3(*axis, math.atan2(sin, cos))
 
 
 def _any_perpendicular(a: np.ndarray) -> np.ndarray:

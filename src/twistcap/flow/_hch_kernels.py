@@ -214,15 +214,16 @@ def distance(a, b, mode, total):
 
 @njit(cache=True, nogil=True)
 def cached(points, colors, fx, u, v, params, slots, store, planes, ok, count):
-    """Slot of pixel (u, v) in the frame's descriptor cache (computed on first use); -1 when full."""
-    s = slots[v, u]
+    """Slot of pixel (u, v) in the frame's descriptor cache (computed on first use); -1 when full. ``slots``
+    holds slot + 1 (0: not described yet), so that a frame's map starts as calloc'd zeros."""
+    s = slots[v, u] - 1
     if s >= 0:
         return s
     s = count[0]
     if s >= store.shape[0]:
         return -1
     ok[s] = describe(points, colors, fx, u, v, params, store[s], planes[s])
-    slots[v, u] = s
+    slots[v, u] = s + 1
     count[0] = s + 1
     return s
 
@@ -335,7 +336,7 @@ def match(desc_a, pred_uv, pred_xyz, radius_px, gate_m, step, climb, refine, par
                 fv += _parabola(dn[2], best, dn[3])
         out_uv[i, 0], out_uv[i, 1] = fu, fv
         out_d1[i], out_d2[i] = best, second
-        out_slot[i] = slots[bv, bu]
+        out_slot[i] = slots[bv, bu] - 1
 
 
 @njit(cache=True, nogil=True)

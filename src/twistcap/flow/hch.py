@@ -34,7 +34,7 @@ class DescriptorCache:
 
         self.config = config
         self.params = pack_params(config)
-        self.slots = np.full(shape, -1, dtype=np.int32)
+        self.slots = np.zeros(shape, dtype=np.int32)  # slot + 1 of each described pixel, 0 for none yet
         # Rows are written whole by the kernel before use: no need to clear them.
         self.store = np.empty((capacity, descriptor_length(config)))
         self.planes = np.empty((capacity, 6))
@@ -106,15 +106,19 @@ def prepare_frame(frame: Frame, camera: CameraModel, config: HCHConfig,
     from .lk import gradients
 
     points = np.ascontiguousarray(frame.points, dtype=np.float32)
-    light = np.ascontiguousarray(planes[..., 0])
-    light_f = light.astype(np.float32)
-    gx = np.zeros_like(light_f)
-    gy = np.zeros_like(light_f)
+    # Zeros outside the ROI. np.zeros, not zeros_like or a copy of the whole plane: calloc'd pages cost
+    # nothing until the ROI is written into them.
+    light = np.zeros(planes.shape[:2], dtype=np.uint8)
+    light_f = np.zeros(light.shape, dtype=np.float32)
+    gx = np.zeros(light.shape, dtype=np.float32)
+    gy = np.zeros(light.shape, dtype=np.float32)
     if color.size:
+        light[v0:v1, u0:u1] = planes[v0:v1, u0:u1, 0]
+        light_f[v0:v1, u0:u1] = light[v0:v1, u0:u1]
         gx[v0:v1, u0:u1], gy[v0:v1, u0:u1] = gradients(light_f[v0:v1, u0:u1])
     right = None
     if stereo_q is not None and frame.right is not None:
-        right = np.zeros_like(light_f)
+        right = np.zeros(light.shape, dtype=np.float32)
         if color.size:
             ru0 = 0  # the right view of the ROI lies up to the largest disparity to the left
             right[v0:v1, ru0:u1] = cv2.cvtColor(np.ascontiguousarray(frame.right[v0:v1, ru0:u1]),

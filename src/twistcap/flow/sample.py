@@ -47,12 +47,22 @@ def surface_normals(ff: FlowFrame, pixels: np.ndarray) -> np.ndarray:
     return np.where(ff.cache.ok[slots, None], ff.cache.planes[slots, 3:], np.nan)
 
 
+def _true_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.nonzero(mask) looking only inside the box of its true rows and columns (a link's region is a small
+    part of the image, and nonzero over the whole of it cost more than the rest of the sampling)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not len(rows):
+        return rows, cols
+    vs, us = np.nonzero(mask[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1])
+    return vs + rows[0], us + cols[0]
+
+
 def sample_markers(ff: FlowFrame, mask: np.ndarray, config: FlowConfig) -> np.ndarray:
     """Invisible markers in ``mask`` (H, W) bool: textured points at least ``spacing_px`` apart (one per grid
     cell, best score first), at most ``max_markers``. Returns (M, 2) int (u, v)."""
     if mask.shape != ff.points.shape[:2]:
         raise ShapeError("mask", f"{ff.points.shape[:2]}", mask.shape)
-    vs, us = np.nonzero(mask)
+    vs, us = _true_pixels(mask)
     finite = np.isfinite(ff.points[vs, us, 2])
     vs, us = vs[finite], us[finite]
     if not len(vs):

@@ -1,8 +1,10 @@
-"""numba kernels of the twist stage, each the twin of a NumPy reference checked by tests/test_twist.py: the joint
-fit's Gauss-Newton step (:func:`twistcap.twist.estimate.normal_equations`: one pass over the flows instead of a
-dozen (N, 4, 6) NumPy temporaries; the joint fit runs twice per link and frame) and the link's selection box
+"""numba kernels of the twist stage. Each of the first two is the twin of a NumPy reference checked by
+tests/test_twist.py: the joint fit's Gauss-Newton step (:func:`twistcap.twist.estimate.normal_equations`: one pass
+over the flows instead of a dozen (N, 4, 6) NumPy temporaries) and the link's selection box
 (:func:`twistcap.twist.select.link_region_reference`: one pass over the box's pixels instead of ~30 array
-operations, 1.5 -> 0.4 ms per link and frame)."""
+operations, 1.5 -> 0.4 ms per link and frame). ``joint_iterations`` runs the joint fit's iterations around the
+step (its per-iteration NumPy calls had cost more than the step itself); ``robust_rigid`` the RANSAC and Kabsch
+fit of :func:`twistcap.twist.estimate.robust_rigid`."""
 
 from __future__ import annotations
 
@@ -80,6 +82,71 @@ def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, 
             rhs[k] += jr - Jtg[i, k] * gri / ggi
             for m in range(7):
                 H[k, m] += J[1, k] * J[1, m] + J[2, k] * J[2, m] + J[3, k] * J[3, m] - Jtg[i, k] * Jtg[i, m] / ggi
+
+
+@njit(cache=True, nogil=True)
+def _rotate_by(R, w0, w1, w2, angle):
+    """exp([w]x angle) R for unit (w0, w1, w2) (Rodrigues, as ``geometry.axis_angle_matrix``)."""
+    c, s = np.cos(angle), np.sin(angle)
+    C = 1 - c
+    A = np.empty((3, 3))
+    A[0, 0], A[0, 1], A[0, 2] = c + w0 * w0 * C, w0 * w1 * C - w2 * s, w0 * w2 * C + w1 * s
+    A[1, 0], A[1, 1], A[1, 2] = w1 * w0 * C + w2 * s, c + w1 * w1 * C, w1 * w2 * C - w0 * s
+    A[2, 0], A[2, 1], A[2, 2] = w2 * w0 * C - w1 * s, w2 * w1 * C + w0 * s, c + w2 * w2 * C
+    return A @ R
+
+
+@njit(cache=True, nogil=True)
+def joint_iterations(d, s, s_meas, R, t, end, B, ws, inliers, axis, centre, xi, k, iterations, inlier_m,
+                     inlier_sigma, min_flows, H, rhs, r, Jtg, gtr, gg):
+    """The joint fit's Gauss-Newton iterations (:func:`twistcap.twist.estimate.refine_joint`): ``iterations``
+    steps for (rotation, translation[, slope]) (``k`` = 6 or 7 unknowns), each flow's s_i updated alongside,
+    the inliers re-selected from the residuals after each step; a last pass only re-selects them. ``H`` holds
+    the normal matrix of the last step taken. Returns (R, t, inliers, gamma, solved)."""
+    n = d.shape[0]
+    s = s.copy()
+    inliers = inliers.copy()
+    gamma = 0.0
+    solved = False
+    resid = np.empty(n)
+    for it in range(iterations + 1):
+        last = it == iterations
+        normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, not last, H, rhs, r, Jtg, gtr, gg, axis, centre,
+                         xi, gamma)
+        if it > 0:
+            m = 0
+            for i in range(n):
+                resid[i] = np.sqrt(r[i, 0] ** 2 + r[i, 1] ** 2 + r[i, 2] ** 2 + r[i, 3] ** 2)
+            scale = 1.4826 * np.median(resid[inliers])
+            limit = max(inlier_m, inlier_sigma * scale)
+            new = resid <= limit
+            if new.sum() >= min_flows and not np.array_equal(new, inliers):
+                inliers = new
+                if not last:
+                    normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, True, H, rhs, r, Jtg, gtr, gg, axis,
+                                     centre, xi, gamma)
+        if last:
+            break
+        solved = True
+        Hk = np.ascontiguousarray(H[:k, :k])
+        if not np.isfinite(Hk).all() or not np.isfinite(rhs[:k]).all():
+            break
+        try:
+            delta = -np.linalg.solve(Hk, np.ascontiguousarray(rhs[:k]))
+        except Exception:  # singular: keep the last step's motion
+            break
+        for i in range(n):
+            acc = gtr[i]
+            for j in range(k):
+                acc += Jtg[i, j] * delta[j]
+            s[i] -= acc / gg[i]
+        angle = np.sqrt(delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2)
+        if angle > 0:
+            R = _rotate_by(R, delta[0] / angle, delta[1] / angle, delta[2] / angle, angle)
+        t = t + delta[3:6]
+        if k == 7:
+            gamma += delta[6]
+    return R, t, inliers, gamma, solved
 
 
 @njit(cache=True, nogil=True)

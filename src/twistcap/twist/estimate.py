@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import axis_angle_matrix, swing_twist_angle
-from ._kernels import normal_equations as normal_equations_kernel
+from ._kernels import joint_iterations as joint_iterations_kernel
 from ._kernels import robust_rigid as robust_rigid_kernel
 
 
@@ -214,43 +214,14 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     else:
         centre, xi, mean_fraction = np.zeros(3), np.zeros(n), float("nan")
     k = 7 if profile is not None else 6  # unknowns: rotation, translation (and the slope)
-    gamma = 0.0
     H, rhs = np.zeros((7, 7)), np.zeros(7)
     r, Jtg, gtr, gg = np.zeros((n, 4)), np.zeros((n, 7)), np.zeros(n), np.zeros(n)
-
-    def step(assemble: bool) -> None:
-        normal_equations_kernel(d, s, s_meas, R, t, end, B, ws, inliers, assemble, H, rhs, r, Jtg, gtr, gg, axis,
-                                centre, xi, gamma)
-
-    solved = False
-    for it in range(iterations + 1):
-        # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted);
-        # the normal equations for (rotation, translation[, slope]) with each flow's own s_i eliminated (Schur).
-        # The last pass only re-selects the inliers: H stays the one of the last step taken (standard errors).
-        last = it == iterations
-        step(not last)
-        if it > 0:
-            resid = np.linalg.norm(r, axis=1)
-            scale = 1.4826 * float(np.median(resid[inliers]))
-            new = resid <= max(config.inlier_m, config.inlier_sigma * scale)
-            if new.sum() >= config.min_flows and not np.array_equal(new, inliers):
-                inliers = new
-                if not last:
-                    step(True)
-        if last:
-            break
-        solved = True
-        try:
-            delta = -np.linalg.solve(H[:k, :k], rhs[:k])
-        except np.linalg.LinAlgError:
-            break
-        s = s - (gtr + Jtg[:, :k] @ delta) / gg
-        angle = float(np.linalg.norm(delta[:3]))
-        if angle > 0:
-            R = axis_angle_matrix(delta[:3] / angle, angle) @ R
-        t = t + delta[3:6]
-        if k == 7:
-            gamma += float(delta[6])
+    # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted);
+    # the normal equations for (rotation, translation[, slope]) with each flow's own s_i eliminated (Schur).
+    R, t, inliers, gamma, solved = joint_iterations_kernel(
+        d, s, s_meas, np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(t, dtype=np.float64), end, B,
+        np.ascontiguousarray(ws, dtype=np.float64), np.ascontiguousarray(inliers), axis, centre, xi, k, iterations,
+        float(config.inlier_m), float(config.inlier_sigma), int(config.min_flows), H, rhs, r, Jtg, gtr, gg)
     stderr = slope_err = float("nan")
     if solved:
         sigma2 = float(np.sum(r[inliers] ** 2)) / max(3 * int(inliers.sum()) - k, 1)
