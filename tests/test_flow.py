@@ -338,3 +338,14 @@ def test_neighbour_coherence_kernel_matches_numpy(rng):
     nearest = np.argsort(d, axis=1)[:, :k]
     expected = np.linalg.norm(vectors - np.median(vectors[nearest], axis=1), axis=1)
     np.testing.assert_allclose(out, expected, atol=1e-9)
+
+
+def test_gradients_are_central_differences_with_replicated_edges():
+    from twistcap.flow.lk import gradients
+
+    image = np.random.default_rng(3).integers(0, 256, (7, 9)).astype(np.float32)
+    padded = np.pad(image, 1, mode="edge")
+    gx, gy = gradients(image)
+    np.testing.assert_array_equal(gx, 0.5 * (padded[1:-1, 2:] - padded[1:-1, :-2]))
+    np.testing.assert_array_equal(gy, 0.5 * (padded[2:, 1:-1] - padded[:-2, 1:-1]))
+    assert gx.dtype == gy.dtype == np.float32

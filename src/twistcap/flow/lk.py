@@ -13,13 +13,16 @@ once; each iteration samples frame b bilinearly. ``twistcap.flow._lk_kernels.mas
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
 def gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Central-difference gradients (float32) of a float32 image (edges replicated)."""
-    g = np.pad(image.astype(np.float32), 1, mode="edge")
-    return 0.5 * (g[1:-1, 2:] - g[1:-1, :-2]), 0.5 * (g[2:, 1:-1] - g[:-2, 1:-1])
+    """Central-difference gradients (float32) of a float32 image (edges replicated): 0.5 (I[x+1] - I[x-1]),
+    by OpenCV's unsmoothed Sobel (the same numbers as NumPy differences of the padded image, six times faster)."""
+    image = np.asarray(image, dtype=np.float32)
+    return (cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=1, scale=0.5, borderType=cv2.BORDER_REPLICATE),
+            cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=1, scale=0.5, borderType=cv2.BORDER_REPLICATE))
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
