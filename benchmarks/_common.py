@@ -24,6 +24,16 @@ def recording(name: str, **overrides) -> Path:
     return path
 
 
+def recording_rendered_apart(name: str, **overrides) -> Path:
+    """:func:`recording`, rendered (when not cached) in a child process: a process that has just rendered
+    captured live at 21 instead of 33 frames/s in one measurement, so timing benchmarks keep rendering out."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        return pool.submit(recording, name, **overrides).result()
+
+
 def save(name: str, results: dict) -> Path:
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{name}.json"

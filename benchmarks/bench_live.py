@@ -12,7 +12,7 @@ import shutil
 import statistics
 import sys
 
-from _common import OUT, recording, save, table
+from _common import OUT, recording_rendered_apart, save, table
 
 
 def main() -> int:
@@ -23,8 +23,9 @@ def main() -> int:
     from twistcap import load_config, open_recording, run
     from twistcap.live import ReplaySource, capture
 
-    scenes = {"RGB-D": recording("live-rgbd", frames=args.frames, **{"parametric.twist_hz": 0.6}),
-              "stereo": recording("live-stereo", frames=args.frames, stereo=True, **{"parametric.twist_hz": 0.6})}
+    scenes = {"RGB-D": recording_rendered_apart("live-rgbd", frames=args.frames, **{"parametric.twist_hz": 0.6}),
+              "stereo": recording_rendered_apart("live-stereo", frames=args.frames, stereo=True,
+                                                 **{"parametric.twist_hz": 0.6})}
     rows, results = [], {}
     for name, path in scenes.items():
         config = load_config(path / "markers.toml")
