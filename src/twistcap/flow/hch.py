@@ -29,7 +29,9 @@ class DescriptorCache:
     """Descriptors of one frame, computed on first use: a pixel visited by several searches (neighbouring
     invisible markers, the forward-backward check, the next frame pair) is described once."""
 
-    def __init__(self, shape: tuple[int, int], config: HCHConfig, capacity: int = 4096) -> None:
+    def __init__(self, shape: tuple[int, int], config: HCHConfig, capacity: int = 16384) -> None:
+        # Room for a busy frame's descriptors from the start (two links reserve up to ~6000 ahead of a search):
+        # growing copies the store, while np.empty's untouched pages cost nothing.
         from ._hch_kernels import pack_params
 
         self.config = config
