@@ -279,7 +279,10 @@ def compiled():
 rec = Path(sys.argv[1])
 warm_up()
 before = compiled()
+modules = set(sys.modules)
 capture(ReplaySource(open_recording(rec), speed=8.0), load_config(rec / "markers.toml"), sys.argv[2])
+# (multiprocessing's: the decoder process starts with the source, before its first frame)
+print(sorted(m for m in set(sys.modules) - modules if not m.startswith(("twistcap", "multiprocessing"))))
 print(sorted(compiled() - before))
 """
 
@@ -291,7 +294,10 @@ def test_after_the_warm_up_a_capture_compiles_no_kernel(replay_recording, tmp_pa
     out = subprocess.run([sys.executable, "-c", WARMED_UP_CAPTURE, str(replay_recording), str(tmp_path / "out")],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().splitlines()[-1] == "[]"
+    *_, imported, kernels = out.stdout.strip().splitlines()
+    assert kernels == "[]"
+    # nor a library imported while frames arrive (scipy.spatial for palm.csv's quaternions: 60-110 ms)
+    assert imported == "[]", imported
 
 
 def test_the_warm_up_renders_its_example_once_into_the_users_cache(tmp_path, monkeypatch):

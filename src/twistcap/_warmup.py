@@ -33,6 +33,9 @@ def warm_up(stereo: bool = False) -> float:
             path = Path(tmp) / "example"
             synthesize(path, load_synth_config(None, frames=3, stereo=stereo))
         run(open_recording(path), load_session_config(path / "markers.toml"))
+    # Imported by the writers at the first row of palm.csv (its quaternions): 60-110 ms that a live capture's
+    # first frame would otherwise wait.
+    import scipy.spatial.transform  # noqa: F401
     _done.add(stereo)
     return time.perf_counter() - t0
 
