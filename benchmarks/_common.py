@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,6 +33,18 @@ def recording_rendered_apart(name: str, **overrides) -> Path:
 
     with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
         return pool.submit(recording, name, **overrides).result()
+
+
+def worktree(rev: str) -> Path:
+    """A checkout of ``rev`` under bench_out/ (made once per revision)."""
+    sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    path = OUT / "baseline-src" / sha
+    if not (path / "src" / "twistcap").exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["git", "worktree", "add", "--detach", "--force", str(path), sha], cwd=ROOT, check=True,
+                       capture_output=True)
+    return path
 
 
 def save(name: str, results: dict) -> Path:

@@ -17,19 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _common import OUT, ROOT, recording, save, table
-
-
-def worktree(rev: str) -> Path:
-    """A checkout of ``rev`` under bench_out/ (made once per revision)."""
-    sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, capture_output=True, text=True,
-                         check=True).stdout.strip()
-    path = OUT / "baseline-src" / sha
-    if not (path / "src" / "twistcap").exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        subprocess.run(["git", "worktree", "add", "--detach", "--force", str(path), sha], cwd=ROOT, check=True,
-                       capture_output=True)
-    return path
+from _common import ROOT, recording, save, table, worktree
 
 
 def one_run(src: Path, rec: Path, extra: list[str]) -> dict:
