@@ -114,7 +114,6 @@ def joint_iterations(d, s, s_meas, R, t, end, B, ws, inliers, axis, centre, xi, 
         normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, not last, H, rhs, r, Jtg, gtr, gg, axis, centre,
                          xi, gamma)
         if it > 0:
-            m = 0
             for i in range(n):
                 resid[i] = np.sqrt(r[i, 0] ** 2 + r[i, 1] ** 2 + r[i, 2] ** 2 + r[i, 3] ** 2)
             scale = 1.4826 * np.median(resid[inliers])
