@@ -84,7 +84,7 @@ def _minimal_rotation3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if sin > 1e-12:
         axis = (c0 / sin, c1 / sin, c2 / sin)
     else:
-        axis = tuple(_any_perpendicular(np.array([a0, a1, a2])))
+        axis = tuple(_any_perpendicular(a))
     return _axis_angle_matrix3(*axis, math.atan2(sin, cos))
 
 

@@ -127,12 +127,9 @@ def joint_iterations(d, s, s_meas, R, t, end, B, ws, inliers, axis, centre, xi, 
         if last:
             break
         solved = True
-        Hk = np.ascontiguousarray(H[:k, :k])
-        if not np.isfinite(Hk).all() or not np.isfinite(rhs[:k]).all():
-            break
         try:
-            delta = -np.linalg.solve(Hk, np.ascontiguousarray(rhs[:k]))
-        except Exception:  # singular: keep the last step's motion
+            delta = -np.linalg.solve(np.ascontiguousarray(H[:k, :k]), np.ascontiguousarray(rhs[:k]))
+        except Exception:  # singular or not finite: keep the last step's motion
             break
         for i in range(n):
             acc = gtr[i]
