@@ -82,9 +82,54 @@ def smallest_eigenvector(a00, a01, a02, a11, a12, a22):
     return out
 
 
-@njit(cache=True, nogil=True)
-def _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz):
-    """Centroid and camera-facing unit normal from the sums of n offsets e = q - p and their products."""
+@njit(cache=True, nogil=True, inline="always")
+def _neighbours(points, u, v, radius, fx):
+    """The valid neighbours q of pixel p = (u, v) within ``radius`` metres: rows (ex, ey, ez, |e|^2, y, x) of the
+    offsets e = q - p (offsets, so that the moments keep their precision) and their count. The pixel window is
+    the radius seen at p's depth; the count is 0 where p has no depth."""
+    H, W = points.shape[0], points.shape[1]
+    px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
+    if not pz > 0:
+        return np.empty((0, 6)), 0
+    rho = radius * fx / pz
+    half = int(math.ceil(rho))
+    r2 = radius * radius
+    rho2 = rho * rho
+    side = 2 * half + 1
+    buf = np.empty((side * side, 6))
+    n = 0
+    for y in range(max(v - half, 0), min(v + half + 1, H)):
+        dy = y - v
+        for x in range(max(u - half, 0), min(u + half + 1, W)):
+            dx = x - u
+            if dx * dx + dy * dy > rho2:
+                continue
+            ex = points[y, x, 0] - px
+            ey = points[y, x, 1] - py
+            ez = points[y, x, 2] - pz
+            d2 = ex * ex + ey * ey + ez * ez
+            if not d2 <= r2:
+                continue
+            buf[n, 0], buf[n, 1], buf[n, 2], buf[n, 3], buf[n, 4], buf[n, 5] = ex, ey, ez, d2, y, x
+            n += 1
+    return buf, n
+
+
+@njit(cache=True, nogil=True, inline="always")  # compiled with its caller's fast-math flags
+def _plane(buf, n, px, py, pz):
+    """Mean offset, centroid and camera-facing unit normal of the first n neighbours from ``_neighbours``."""
+    sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
+    for k in range(n):
+        ex, ey, ez = buf[k, 0], buf[k, 1], buf[k, 2]
+        sx += ex
+        sy += ey
+        sz += ez
+        sxx += ex * ex
+        sxy += ex * ey
+        sxz += ex * ez
+        syy += ey * ey
+        syz += ey * ez
+        szz += ez * ez
     mx, my, mz = sx / n, sy / n, sz / n
     nv = smallest_eigenvector(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz, syy / n - my * my,
                               syz / n - my * mz, szz / n - mz * mz)
@@ -98,10 +143,9 @@ def _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz):
 def describe(points, colors, fx, u, v, params, desc, plane):
     """Descriptor of pixel (u, v) into ``desc`` (D,) and ``plane`` (6,); returns False when invalid.
 
-    One scan of the pixel window collects the neighbours (offsets from p, so the moments keep their
-    precision) and their first and second moments; a second pass over the collected neighbours bins them.
+    The neighbours' plane gives each one its height; a pass over them bins height, lightness and chroma per
+    ring of distance.
     """
-    H, W = points.shape[0], points.shape[1]
     radius = params[P_RADIUS]
     rings = int(params[P_RINGS])
     hb, lb, cb = int(params[P_HB]), int(params[P_LB]), int(params[P_CB])
@@ -111,48 +155,14 @@ def describe(points, colors, fx, u, v, params, desc, plane):
     per_ring = hb + lb + 2 * cb
     desc[:] = 0.0
     plane[:] = np.nan
-    px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
-    if not pz > 0:
+    buf, n = _neighbours(points, u, v, radius, fx)
+    if n < min_points or n == 0:
         return False
-    rho = radius * fx / pz
-    half = int(math.ceil(rho))
     r2 = radius * radius
-    rho2 = rho * rho
-    side = 2 * half + 1
-    buf = np.empty((side * side, 7))  # ex, ey, ez, d2, light, chroma1, chroma2
-    n = 0
-    sx = sy = sz = sl = 0.0
-    sxx = sxy = sxz = syy = syz = szz = 0.0
-    y0, y1 = max(v - half, 0), min(v + half + 1, H)
-    x0, x1 = max(u - half, 0), min(u + half + 1, W)
-    for y in range(y0, y1):
-        dy = y - v
-        for x in range(x0, x1):
-            dx = x - u
-            if dx * dx + dy * dy > rho2:
-                continue
-            ex = points[y, x, 0] - px
-            ey = points[y, x, 1] - py
-            ez = points[y, x, 2] - pz
-            d2 = ex * ex + ey * ey + ez * ez
-            if not d2 <= r2:
-                continue
-            buf[n, 0], buf[n, 1], buf[n, 2], buf[n, 3] = ex, ey, ez, d2
-            buf[n, 4], buf[n, 5], buf[n, 6] = colors[y, x, 0], colors[y, x, 1], colors[y, x, 2]
-            n += 1
-            sx += ex
-            sy += ey
-            sz += ez
-            sl += colors[y, x, 0]
-            sxx += ex * ex
-            sxy += ex * ey
-            sxz += ex * ez
-            syy += ey * ey
-            syz += ey * ez
-            szz += ez * ez
-    if n < min_points:
-        return False
-    mx, my, mz, cx, cy, cz, nv = _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz)
+    mx, my, mz, cx, cy, cz, nv = _plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
+    sl = 0.0
+    for k in range(n):
+        sl += colors[int(buf[k, 4]), int(buf[k, 5]), 0]
     mean_l = max(sl / n, 1e-6)
     counts = np.zeros(4)
     for k in range(n):
@@ -166,21 +176,22 @@ def describe(points, colors, fx, u, v, params, desc, plane):
         desc[base + i0] += w0
         desc[base + i1] += w1
         base += hb
-        i0, i1, w0, w1 = _soft(buf[k, 4] / mean_l, 1.0 - lr, 1.0 + lr, lb, False)
+        y, x = int(buf[k, 4]), int(buf[k, 5])
+        i0, i1, w0, w1 = _soft(colors[y, x, 0] / mean_l, 1.0 - lr, 1.0 + lr, lb, False)
         desc[base + i0] += w0
         desc[base + i1] += w1
         base += lb
         if hsv:
-            i0, i1, w0, w1 = _soft(buf[k, 5], 0.0, 180.0, cb, True)
+            i0, i1, w0, w1 = _soft(colors[y, x, 1], 0.0, 180.0, cb, True)
         else:
-            i0, i1, w0, w1 = _soft(buf[k, 5], 128.0 - cr, 128.0 + cr, cb, False)
+            i0, i1, w0, w1 = _soft(colors[y, x, 1], 128.0 - cr, 128.0 + cr, cb, False)
         desc[base + i0] += w0
         desc[base + i1] += w1
         base += cb
         if hsv:
-            i0, i1, w0, w1 = _soft(buf[k, 6], 0.0, 4.0 * cr, cb, False)
+            i0, i1, w0, w1 = _soft(colors[y, x, 2], 0.0, 4.0 * cr, cb, False)
         else:
-            i0, i1, w0, w1 = _soft(buf[k, 6], 128.0 - cr, 128.0 + cr, cb, False)
+            i0, i1, w0, w1 = _soft(colors[y, x, 2], 128.0 - cr, 128.0 + cr, cb, False)
         desc[base + i0] += w0
         desc[base + i1] += w1
     for j in range(rings):
@@ -377,35 +388,10 @@ def fit_planes(points, fx, us, vs, radius, min_points, out):
         out[i, :] = np.nan
         if u < 0 or u >= W or v < 0 or v >= H:
             continue
-        px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
-        if not pz > 0:
+        buf, n = _neighbours(points, u, v, radius, fx)
+        if n < min_points or n == 0:
             continue
-        rho = radius * fx / pz
-        half = int(math.ceil(rho))
-        n = 0
-        sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
-        for y in range(max(v - half, 0), min(v + half + 1, H)):
-            dy = y - v
-            for x in range(max(u - half, 0), min(u + half + 1, W)):
-                dx = x - u
-                if dx * dx + dy * dy > rho * rho:
-                    continue
-                ex, ey, ez = points[y, x, 0] - px, points[y, x, 1] - py, points[y, x, 2] - pz
-                if not ex * ex + ey * ey + ez * ez <= radius * radius:
-                    continue
-                n += 1
-                sx += ex
-                sy += ey
-                sz += ez
-                sxx += ex * ex
-                sxy += ex * ey
-                sxz += ex * ez
-                syy += ey * ey
-                syz += ey * ez
-                szz += ez * ez
-        if n < min_points:
-            continue
-        _, _, _, cx, cy, cz, nv = _plane(n, sx, sy, sz, sxx, sxy, sxz, syy, syz, szz, px, py, pz)
+        _, _, _, cx, cy, cz, nv = _plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
         out[i, 0], out[i, 1], out[i, 2] = cx, cy, cz
         out[i, 3], out[i, 4], out[i, 5] = nv[0], nv[1], nv[2]
 

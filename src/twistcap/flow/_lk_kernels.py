@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit
 
 from .._numba import FASTMATH as _FAST
+from .._numba import symmetric_adjugate3
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _clamp(v, lo, hi):
@@ -317,13 +318,7 @@ def stereo_lk(left, right, depth, us, vs, d0, half, depth_tol, iterations, out, 
             a11 += j1[k] * j1[k]
             a12 += j1[k] * j2[k]
             a22 += j2[k] * j2[k]
-        c00 = a11 * a22 - a12 * a12  # adjugate of the symmetric normal matrix
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        c11 = a00 * a22 - a02 * a02
-        c12 = a01 * a02 - a00 * a12
-        c22 = a00 * a11 - a01 * a01
-        det = a00 * c00 + a01 * c01 + a02 * c02
+        c00, c01, c02, c11, c12, c22, det = symmetric_adjugate3(a00, a01, a02, a11, a12, a22)  # normal matrix
         if a00 < 1e-6 or abs(det) < 1e-12 * max(a00 * a11 * a22, 1e-30):
             continue
         d, sa, sb = d0[i], 0.0, 0.0  # slopes per half window

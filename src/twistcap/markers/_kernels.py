@@ -2,7 +2,7 @@
 
 ``blob_position`` == :func:`twistcap.markers.centroid.marker_position` applied to ``points[rows, cols]``;
 ``mean_hsv_at`` == :func:`twistcap.markers.hsv.mean_hsv`; ``component_pixels`` == ``np.nonzero(labels == k)``
-(all checked by tests/test_marker_kernels.py). The NumPy versions stay the reference; these exist
+(all checked by tests/test_markers_centroid.py). The NumPy versions stay the reference; these exist
 because the tracker's budget is tens of microseconds per marker and NumPy's per-call overhead alone
 is larger on 200-pixel blobs.
 """
@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from numba import njit
+
+from .._numba import symmetric_adjugate3
 
 
 def _upper_median(x):
@@ -40,15 +42,7 @@ def _upper_median(x):
 
 
 def _solve3(A, b):
-    a, b_, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 1], A[1, 2], A[2, 2]
-    c0 = d * f - e * e
-    c1 = c * e - b_ * f
-    c2 = b_ * e - c * d
-    c3 = a * f - c * c
-    c4 = b_ * c - a * e
-    c5 = a * d - b_ * b_
-    det = a * c0 + b_ * c1 + c * c2
+    c0, c1, c2, c3, c4, c5, det = symmetric_adjugate3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2])
     out = np.empty(3)
     if abs(det) < 1e-18:
         out[:] = np.nan
