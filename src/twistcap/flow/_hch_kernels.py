@@ -246,6 +246,18 @@ def describe_many(points, colors, fx, us, vs, params, slots, store, planes, ok, 
 
 
 @njit(cache=True, nogil=True)
+def _distance_at(desc, u, v, mode, total, points, colors, fx, params, slots, store, planes, ok, count):
+    """Distance from ``desc`` to the descriptor of pixel (u, v) (described on first use); inf off the image,
+    where the pixel has no valid descriptor or the cache is full."""
+    if u < 0 or u >= points.shape[1] or v < 0 or v >= points.shape[0]:
+        return np.inf
+    s = cached(points, colors, fx, u, v, params, slots, store, planes, ok, count)
+    if s < 0 or not ok[s]:
+        return np.inf
+    return distance(desc, store[s], mode, total)
+
+
+@njit(cache=True, nogil=True)
 def _parabola(dm, d0, dp):
     den = dm - 2.0 * d0 + dp
     if den <= 1e-12:
@@ -294,10 +306,10 @@ def match(desc_a, pred_uv, pred_xyz, radius_px, gate_m, step, climb, refine, par
                 gz = points[v, u, 2] - pred_xyz[i, 2]
                 if not gx * gx + gy * gy + gz * gz <= gate2:
                     continue
-                s = cached(points, colors, fx, u, v, params, slots, store, planes, ok, count)
-                if s < 0 or not ok[s]:
+                d = _distance_at(desc_a[i], u, v, mode, total,
+                                 points, colors, fx, params, slots, store, planes, ok, count)
+                if d == np.inf:
                     continue
-                d = distance(desc_a[i], store[s], mode, total)
                 cand_d[nc], cand_u[nc], cand_v[nc] = d, u, v
                 nc += 1
                 if d < best:
@@ -310,15 +322,12 @@ def match(desc_a, pred_uv, pred_xyz, radius_px, gate_m, step, climb, refine, par
             nbest, nu, nv = best, bu, bv
             for dv in range(-1, 2):
                 for du in range(-1, 2):
-                    u, v = bu + du, bv + dv
-                    if (du == 0 and dv == 0) or u < 0 or u >= W or v < 0 or v >= H:
+                    if du == 0 and dv == 0:
                         continue
-                    s = cached(points, colors, fx, u, v, params, slots, store, planes, ok, count)
-                    if s < 0 or not ok[s]:
-                        continue
-                    d = distance(desc_a[i], store[s], mode, total)
+                    d = _distance_at(desc_a[i], bu + du, bv + dv, mode, total,
+                                     points, colors, fx, params, slots, store, planes, ok, count)
                     if d < nbest:
-                        nbest, nu, nv, moved = d, u, v, True
+                        nbest, nu, nv, moved = d, bu + du, bv + dv, True
             if not moved:
                 break
             best, bu, bv = nbest, nu, nv
@@ -334,14 +343,11 @@ def match(desc_a, pred_uv, pred_xyz, radius_px, gate_m, step, climb, refine, par
             for k in range(4):
                 u = bu + (-1 if k == 0 else 1 if k == 1 else 0)
                 v = bv + (-1 if k == 2 else 1 if k == 3 else 0)
-                if u < 0 or u >= W or v < 0 or v >= H:
+                dn[k] = _distance_at(desc_a[i], u, v, mode, total,
+                                     points, colors, fx, params, slots, store, planes, ok, count)
+                if dn[k] == np.inf:
                     good = False
                     break
-                s = cached(points, colors, fx, u, v, params, slots, store, planes, ok, count)
-                if s < 0 or not ok[s]:
-                    good = False
-                    break
-                dn[k] = distance(desc_a[i], store[s], mode, total)
             if good:
                 fu += _parabola(dn[0], best, dn[1])
                 fv += _parabola(dn[2], best, dn[3])
@@ -355,7 +361,6 @@ def match_back(desc_b_slots, store_b, start_uv, radius, step, params, mode, tota
                points, colors, fx, slots, store, planes, ok, count, out_uv):
     """Backward search in frame a, on a grid of ``step`` pixels centred on each start pixel, for the matched
     descriptor of frame b; ``out_uv`` is where it lands."""
-    H, W = points.shape[0], points.shape[1]
     for i in range(len(desc_b_slots)):
         out_uv[i, 0] = np.nan
         out_uv[i, 1] = np.nan
@@ -366,12 +371,8 @@ def match_back(desc_b_slots, store_b, start_uv, radius, step, params, mode, tota
         for dv in range(-radius, radius + 1, step):
             for du in range(-radius, radius + 1, step):
                 u, v = start_uv[i, 0] + du, start_uv[i, 1] + dv
-                if u < 0 or u >= W or v < 0 or v >= H:
-                    continue
-                s = cached(points, colors, fx, u, v, params, slots, store, planes, ok, count)
-                if s < 0 or not ok[s]:
-                    continue
-                d = distance(store_b[sb], store[s], mode, total)
+                d = _distance_at(store_b[sb], u, v, mode, total,
+                                 points, colors, fx, params, slots, store, planes, ok, count)
                 if d < best:
                     best, bu, bv = d, u, v
         if bu >= 0:
