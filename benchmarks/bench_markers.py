@@ -66,6 +66,12 @@ def speed(path, config, n_frames=150, repeats=7):
             "window_frames_per_s": 1.0 / w, "repeats": repeats, "frames": len(frames) - 1}
 
 
+def speed_line(sp: dict) -> str:
+    return (f"speed ({sp['frames']} frames in memory, median of {sp['repeats']} interleaved runs): window "
+            f"{sp['window_ms_per_frame']:.3f} ms/frame ({sp['window_frames_per_s']:.0f} frames/s), full-frame "
+            f"{sp['full_frame_ms_per_frame']:.3f} ms/frame -> {sp['speedup']:.1f}x")
+
+
 def main() -> int:
     std = recording("markers-std", frames=300, hide=[{"marker": "R_WRIST", "start": HIDE[0], "stop": HIDE[1]}])
     cross = recording("markers-crossing", frames=300, motion="crossing", marker_palette="shared")
@@ -94,10 +100,7 @@ def main() -> int:
                        "max mm")))
     print(f"\nR_WRIST hidden frames {HIDE[0]}-{HIDE[1] - 1}: re-acquired {s['reacquired_after_frames']} frame(s) "
           f"after it reappears")
-    sp = results["speed"]
-    print(f"speed ({sp['frames']} frames in memory, median of {sp['repeats']} interleaved runs): window "
-          f"{sp['window_ms_per_frame']:.3f} ms/frame ({sp['window_frames_per_s']:.0f} frames/s), full-frame "
-          f"{sp['full_frame_ms_per_frame']:.3f} ms/frame -> {sp['speedup']:.1f}x")
+    print(speed_line(results["speed"]))
     return 0
 
 

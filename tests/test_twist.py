@@ -110,48 +110,53 @@ def _turned_and_moved(pts, axis_pt, theta_deg, rng):
     return end + np.cross(normalize(end), rng.normal(0, 0.0002, end.shape))
 
 
+def _signed_fit_errors(rng, seed, depth_sigmas, fits):
+    """Twenty +-6 deg twists of a limb surface seen with depth noise along the rays: for each named fit, its
+    errors in degrees, signed so that a fit reading low is negative. ``depth_sigmas(n)`` gives the start and
+    end points' depth sigmas; ``fits[name](start, end, start_sigma, end_sigma)`` a TwistFit."""
+    pts, _, axis_pt = limb_surface(n=250, seed=seed)
+    errors = {name: [] for name in fits}
+    for trial in range(20):
+        theta = 6.0 if trial % 2 else -6.0
+        end = _turned_and_moved(pts, axis_pt, theta, rng)
+        s_start, s_end = depth_sigmas(len(pts))
+        start, end = _along_ray_noise(pts, s_start, rng), _along_ray_noise(end, s_end, rng)
+        for name, fit in fits.items():
+            errors[name].append((np.degrees(fit(start, end, s_start, s_end).rate_rad) - theta) * np.sign(theta))
+    return {name: np.array(e) for name, e in errors.items()}
+
+
+def _rmse(errors):
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+X_AXIS = np.array([1.0, 0.0, 0.0])
+JOINT = TwistConfig(fit_space="joint")
+
+
 def test_joint_fit_beats_the_3d_fit_when_depth_is_the_noisy_part(rng):
     """Stereo-like flows: depths off by 2 mm along the rays, image positions by 0.2 mm across them. The joint
     fit (start depths as unknowns, depths down-weighted) is unbiased and far more precise than 3D Kabsch; a
     fit that took the noisy start depths as exact lever arms would read low."""
-    pts, _, axis_pt = limb_surface(n=250, seed=3)
-    x = np.array([1.0, 0.0, 0.0])
-    joint = TwistConfig(fit_space="joint")
-    errors = {"3d": [], "joint": []}
-    for trial in range(20):
-        theta = 6.0 if trial % 2 else -6.0
-        end = _turned_and_moved(pts, axis_pt, theta, rng)
-        start, end = _along_ray_noise(pts, 0.002, rng), _along_ray_noise(end, 0.002, rng)
-        for name, cfg in (("3d", TwistConfig(fit_space="3d")), ("joint", joint)):
-            errors[name].append(np.degrees(fit_twist(start, end, x, cfg).rate_rad) - theta)
-    rmse = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
-    signed = np.array(errors["joint"]) * np.sign([(-1) ** (t + 1) for t in range(20)])
-    assert rmse["joint"] < 0.5 * rmse["3d"]
-    assert rmse["joint"] < 0.25  # degrees
-    assert abs(np.mean(signed)) < 0.1  # no scale bias
+    kabsch = TwistConfig(fit_space="3d")
+    errors = _signed_fit_errors(rng, 3, lambda n: (0.002, 0.002), {
+        "3d": lambda a, b, sa, sb: fit_twist(a, b, X_AXIS, kabsch),
+        "joint": lambda a, b, sa, sb: fit_twist(a, b, X_AXIS, JOINT)})
+    assert _rmse(errors["joint"]) < 0.5 * _rmse(errors["3d"])
+    assert _rmse(errors["joint"]) < 0.25  # degrees
+    assert abs(np.mean(errors["joint"])) < 0.1  # no scale bias
 
 
 def test_joint_fit_uses_each_depths_own_precision(rng):
     """Depths as a stereo matcher gives them: each with its own precision (0.3-5 mm). Given those standard
     deviations the joint fit weights each depth by them and is more precise than with one weight for all,
     without a bias."""
-    pts, _, axis_pt = limb_surface(n=250, seed=4)
-    x = np.array([1.0, 0.0, 0.0])
-    joint = TwistConfig(fit_space="joint")
-    errors = {"one weight": [], "own sigma": []}
-    for trial in range(20):
-        theta = 6.0 if trial % 2 else -6.0
-        end = _turned_and_moved(pts, axis_pt, theta, rng)
-        s_start, s_end = np.exp(rng.uniform(np.log(3e-4), np.log(5e-3), (2, len(pts))))
-        start, end = _along_ray_noise(pts, s_start, rng), _along_ray_noise(end, s_end, rng)
-        errors["one weight"].append(np.degrees(fit_twist(start, end, x, joint).rate_rad) - theta)
-        errors["own sigma"].append(np.degrees(fit_twist(start, end, x, joint, start_sigma=s_start,
-                                                        end_sigma=s_end).rate_rad) - theta)
-    rmse = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
-    signed = np.array(errors["own sigma"]) * np.sign([(-1) ** (t + 1) for t in range(20)])
+    errors = _signed_fit_errors(rng, 4, lambda n: np.exp(rng.uniform(np.log(3e-4), np.log(5e-3), (2, n))), {
+        "one weight": lambda a, b, sa, sb: fit_twist(a, b, X_AXIS, JOINT),
+        "own sigma": lambda a, b, sa, sb: fit_twist(a, b, X_AXIS, JOINT, start_sigma=sa, end_sigma=sb)})
     # measured: 0.090 against 0.133 deg
-    assert rmse["own sigma"] < 0.8 * rmse["one weight"]
-    assert abs(np.mean(signed)) < 0.1
+    assert _rmse(errors["own sigma"]) < 0.8 * _rmse(errors["one weight"])
+    assert abs(np.mean(errors["own sigma"])) < 0.1
 
 
 def test_joint_fit_kernel_matches_numpy_reference(rng):

@@ -42,6 +42,12 @@ def _add_recording_options(p: argparse.ArgumentParser) -> None:
                    help="TUM: colour/depth association window in milliseconds (default 20)")
 
 
+def _add_config_and_out(p: argparse.ArgumentParser, config_help: str = "marker and link configuration (TOML)",
+                        out_help: str = "output folder") -> None:
+    p.add_argument("--config", type=Path, required=True, help=config_help)
+    p.add_argument("--out", type=Path, required=True, help=out_help)
+
+
 def _open(args, stereo=None):
     """Open the recording named on the command line (stereo: disparity settings from the config's [stereo])."""
     from .io.open import open_recording
@@ -389,8 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "track", "Track the colour markers of a recording; write markers.csv and session.json.",
                  "twistcap track rec --config rec/markers.toml --out results")
     _add_recording_options(p)
-    p.add_argument("--config", type=Path, required=True, help="marker configuration (TOML)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    _add_config_and_out(p, "marker configuration (TOML)")
     p.add_argument("--baseline", action="store_true", help="full-frame detection without prediction (for comparison)")
     p.set_defaults(func=cmd_track)
 
@@ -405,8 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "run", "Markers, invisible-marker flow and twist in one pass: markers.csv, twist.csv, palm.csv.",
                  "twistcap run rec --config rec/markers.toml --out results --twist-method fit")
     _add_recording_options(p)
-    p.add_argument("--config", type=Path, required=True, help="marker and link configuration (TOML)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    _add_config_and_out(p)
     p.add_argument("--twist-method", choices=["fit", "vote"], help="measured angle (default) or the paper's vote")
     p.add_argument("--frame-gap", type=int, help="match frame t also against t-k (k > 1) and average, in place of keyframes")
     p.add_argument("--no-flows", action="store_true", help="do not keep the flows (flows.npz, for the 3D view)")
@@ -425,8 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
                  "twistcap batch 'study/*/' --config markers.toml --out results --workers 2")
     p.add_argument("recordings", nargs="+",
                    help="recording folders, quoted globs, or a text file of paths (one per line; @list.txt)")
-    p.add_argument("--config", type=Path, required=True)
-    p.add_argument("--out", type=Path, required=True, help="one sub-folder per recording is written here, and batch.csv")
+    _add_config_and_out(p, out_help="one sub-folder per recording is written here, and batch.csv")
     p.add_argument("--camera", choices=["tum-fr1", "tum-fr2", "tum-fr3"], help="TUM intrinsics preset")
     p.add_argument("--twist-method", choices=["fit", "vote"])
     p.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster (default 2)")
@@ -441,8 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
                               "recording; rows are written as frames are processed.",
                  "twistcap live realsense --config markers.toml --out session1 --duration 60 --record s1.db3")
     p.add_argument("source", help="realsense[:SERIAL], opencv:I,J (or opencv:I --side-by-side), or replay:PATH")
-    p.add_argument("--config", type=Path, required=True, help="marker and link configuration (TOML)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    _add_config_and_out(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--record", type=Path, help="also record what is captured (RealSense: a .db3 file of rs.recorder; "
                                               "otherwise a recording folder)")

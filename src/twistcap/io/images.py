@@ -40,28 +40,26 @@ def _decode(path: Path, data: bytes, what: str) -> np.ndarray:
     return image
 
 
+def _read_8bit(path: Path, what: str) -> np.ndarray:
+    image = _decode(path, _read_bytes(path, what), what)
+    if image.dtype != np.uint8:
+        raise InputError(f"{path}: the image must be 8-bit, got {image.dtype}")
+    return image
+
+
 def read_color(path: str | os.PathLike) -> np.ndarray:
     """Read an 8-bit colour image as (H, W, 3) uint8 RGB. Grey images are expanded to three channels."""
-    path = Path(path)
-    image = _decode(path, _read_bytes(path, "colour"), "colour")
-    if image.dtype != np.uint8:
-        raise InputError(f"{path}: colour image must be 8-bit, got {image.dtype}")
+    image = _read_8bit(Path(path), "colour")
     if image.ndim == 2:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-    if image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
 
 
 def read_gray(path: str | os.PathLike) -> np.ndarray:
     """Read an 8-bit image as (H, W) uint8 grey."""
-    path = Path(path)
-    image = _decode(path, _read_bytes(path, "image"), "image")
-    if image.dtype != np.uint8:
-        raise InputError(f"{path}: image must be 8-bit, got {image.dtype}")
+    image = _read_8bit(Path(path), "image")
     if image.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        image = cv2.cvtColor(image, code)
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
     return image
 
 

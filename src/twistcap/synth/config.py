@@ -18,24 +18,27 @@ from ..errors import InputError
 class ParametricMotion:
     """Sinusoidal arm motion (degrees, hertz, metres). Both arms; the left arm is phase-shifted."""
 
-    distance_m: float = 1.45
-    shoulder_height_m: float = -0.12
+    distance_m: float = 1.45  # the subject's distance from the camera
+    shoulder_height_m: float = -0.12  # camera frame: negative is above the optical axis
     shoulder_half_width_m: float = 0.19
     upper_arm_length_m: float = 0.29
     forearm_length_m: float = 0.26
+    # the shoulder's mean pose, and its swing (amplitude, frequency)
     shoulder_flexion_deg: float = 20.0
     abduction_deg: float = 35.0
     internal_rotation_deg: float = -70.0
     shoulder_swing_deg: float = 12.0
     shoulder_hz: float = 0.25
+    # the elbow's mean flexion and its swing
     elbow_flexion_deg: float = 100.0
     elbow_amplitude_deg: float = 20.0
     elbow_hz: float = 0.4
+    # the forearm's twist about its own axis (pronation/supination)
     twist_amplitude_deg: float = 70.0
     twist_hz: float = 0.5
     twist_phase_deg: float = 0.0
-    left_phase_deg: float = 100.0
-    sway_m: float = 0.02
+    left_phase_deg: float = 100.0  # the left arm's phase against the right
+    sway_m: float = 0.02  # the body's sideways sway
     sway_hz: float = 0.15
 
 
