@@ -107,3 +107,21 @@ def test_damaged_inputs_end_in_one_clear_line(base, capsys, target, argv, kind, 
         if code == 2:
             last = [line for line in err.splitlines() if line.startswith("twistcap: error:")]
             assert last, err
+
+
+@pytest.mark.parametrize("name, argv", [
+    ("markers.csv", ["export", "{out}", "--format", "c3d", "--out", "{tmp}/m.c3d"]),
+    ("twist.csv", ["export", "{out}", "--format", "mot", "--out", "{tmp}/a.mot"]),
+    ("palm.csv", ["export", "{out}", "--format", "bvh", "--out", "{tmp}/s.bvh"]),
+])
+def test_a_results_file_cut_inside_its_last_row_names_that_line(base, tmp_path, capsys, name, argv):
+    """A file cut after the first field of its last row (a run killed while writing it, before atomic writes):
+    the reader gave that row's other fields as None, and ezc3d then failed on a marker without a name
+    ("internal error"). Found by the fuzz test above."""
+    out = tmp_path / "out"
+    shutil.copytree(base / "out", out)
+    lines = (out / name).read_text(encoding="utf-8").splitlines(keepends=True)
+    (out / name).write_text("".join(lines[:-1]) + lines[-1].split(",")[0] + "\n", encoding="utf-8")
+    capsys.readouterr()
+    assert main([a.format(out=out, tmp=tmp_path) for a in argv]) == 2
+    assert f"{out / name}:{len(lines)}: row has missing fields" in capsys.readouterr().err

@@ -111,6 +111,16 @@ def _reader(what: str):
     return wrap
 
 
+def _complete_rows(reader: csv.DictReader, path: Path):
+    """The rows of ``reader`` with their line numbers; a row with fields missing or extra (a truncated or
+    damaged file) is an error naming its line."""
+    for r in reader:
+        if None in r or None in r.values():
+            raise InputError(f"{path}:{reader.line_num}: row has {'too many' if None in r else 'missing'} fields "
+                             f"(truncated or damaged file?)")
+        yield reader.line_num, r
+
+
 @_reader("palm.csv")
 def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
     """palm.csv -> {link: (frames, 3, 3) hand frames, camera frame; NaN where unknown or absent}."""
@@ -123,7 +133,7 @@ def read_palm_csv(path: str | Path, frames: int) -> dict[str, np.ndarray]:
             reader = csv.DictReader(handle)
             if reader.fieldnames is None or [f for f in PALM_COLUMNS if f not in reader.fieldnames]:
                 raise InputError(f"{path}: not a palm.csv (expected columns {', '.join(PALM_COLUMNS)})")
-            for r in reader:
+            for _, r in _complete_rows(reader, path):
                 frame = int(r["frame"])
                 R = out.setdefault(r["link"], np.full((frames, 3, 3), np.nan))
                 if r["qw"] and 0 <= frame < frames:
@@ -148,7 +158,7 @@ def read_twist_csv(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
         reader = csv.DictReader(handle)
         if reader.fieldnames is None or [c for c in TWIST_COLUMNS if c not in reader.fieldnames]:
             raise InputError(f"{path}: not a twist.csv (expected columns {', '.join(TWIST_COLUMNS)})")
-        for r in reader:
+        for _, r in _complete_rows(reader, path):
             d = out.setdefault(r["link"], {k: [] for k in ("frame", "time_s", "direction", "rate", "twist", "n_flows",
                                                             "confidence", "proximal_twist", "slope")})
             d["frame"].append(int(r["frame"]))
@@ -181,12 +191,12 @@ def read_markers_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str
             reader = csv.DictReader(handle)
             if reader.fieldnames is None or [f for f in MARKER_COLUMNS if f not in reader.fieldnames]:
                 raise InputError(f"{path}: not a markers.csv (expected columns {', '.join(MARKER_COLUMNS)})")
-            rows = list(reader)
+            rows = list(_complete_rows(reader, path))
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     names: list[str] = []
     frames: list[int] = []
-    for r in rows:
+    for _, r in rows:
         if r["marker"] not in names:
             names.append(r["marker"])
         f = int(r["frame"])
@@ -200,7 +210,7 @@ def read_markers_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str
     npx = np.zeros((T, N), dtype=np.int64)
     tracked = np.zeros((T, N), dtype=bool)
     times = np.zeros(T)
-    for lineno, r in enumerate(rows, start=2):
+    for lineno, r in rows:
         i, k = index[int(r["frame"])], col[r["marker"]]
         times[i] = float(r["time_s"])
         if r["state"] == "tracked":
