@@ -39,6 +39,25 @@ def test_the_render_cache_keeps_one_render_per_configuration(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([a.name, b.name, "fresh"])  # no scratch left
 
 
+
+def test_the_render_key_follows_the_renderers_code_not_its_comments(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    import twistcap
+    from twistcap.synth.cache import render_key
+
+    package = tmp_path / "twistcap"
+    shutil.copytree(Path(twistcap.__file__).parent, package, ignore=shutil.ignore_patterns("__pycache__"))
+    key = render_key({"frames": 2}, package)
+    assert render_key({"frames": 3}, package) != key
+    render = package / "synth" / "render.py"
+    source = render.read_text(encoding="utf-8")
+    render.write_text("# a comment\n" + source.replace("\n\n", "\n\n\n", 1), encoding="utf-8")
+    assert render_key({"frames": 2}, package) == key
+    render.write_text(source + "\nEXTRA = 1\n", encoding="utf-8")
+    assert render_key({"frames": 2}, package) != key
+
 def test_marker_pixels_centroid_lies_within_radius_of_true_centre(short_recording):
     rec, truth = open_recording(short_recording), SynthTruth(short_recording)
     r = 0.02

@@ -491,14 +491,15 @@ def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
     from twistcap.evaluation import evaluate
     from twistcap.io.results import read_twist_csv
 
-    frames = 120 if profile == "linear" else 80  # a rigid sleeve needs no time to learn its profile's shape
+    # A linear profile is learnt within the first 2 s (the prior); a rigid sleeve starts as the prior has it.
+    frames, learnt = (120, 60) if profile == "linear" else (45, 0)
     rec = make_recording(tmp_path, profile, frames=frames, twist_profile=profile, **{"parametric.twist_hz": 0.6})
     run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
     scores = evaluate(tmp_path / "out", rec)["twist"]
     twist = read_twist_csv(tmp_path / "out" / "twist.csv")
     for link, d in twist.items():
         assert scores[link]["gain"] == pytest.approx(1.0, abs=0.08), link
-        late = np.arange(len(d["twist"])) >= 60  # once the profile's shape has been learnt (2 s prior)
+        late = np.arange(len(d["twist"])) >= learnt
         amplitude = np.nanmax(np.abs(d["twist"][late]))
         proximal = np.nanmax(np.abs(d["proximal_twist"][late]))
         if profile == "linear":

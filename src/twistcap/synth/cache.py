@@ -7,6 +7,7 @@ renderer's output depends on, so a change to either renders anew.
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import os
@@ -20,13 +21,14 @@ _SOURCES = ("synth/*.py", "geometry.py", "types.py", "_configload.py", "calib/ca
             "io/twistcap_layout.py", "export/formats.py", "kinematics/*.py")
 
 
-def render_key(overrides: dict) -> str:
-    """A short hash of the overrides and of the renderer's source."""
-    package = Path(__file__).resolve().parents[1]
+def render_key(overrides: dict, package: Path | None = None) -> str:
+    """A short hash of the overrides and of the renderer's source (in ``package``, twistcap's own by default).
+    The source is hashed as its syntax tree, so that an edit of comments or layout alone keeps the renders."""
+    package = package or Path(__file__).resolve().parents[1]
     digest = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode())
     for pattern in _SOURCES:
         for path in sorted(package.glob(pattern)):
-            digest.update(path.read_bytes())
+            digest.update(ast.dump(ast.parse(path.read_bytes(), filename=str(path))).encode())
     return digest.hexdigest()[:12]
 
 
