@@ -53,7 +53,7 @@ def test_the_render_key_follows_the_renderers_code_not_its_comments(tmp_path):
     assert render_key({"frames": 3}, package) != key
     render = package / "synth" / "render.py"
     source = render.read_text(encoding="utf-8")
-    render.write_text("# a comment\n" + source.replace("\n\n", "\n\n\n", 1), encoding="utf-8")
+    render.write_text("# a comment\n" + source + "\n\n# another one\n", encoding="utf-8")
     assert render_key({"frames": 2}, package) == key
     render.write_text(source + "\nEXTRA = 1\n", encoding="utf-8")
     assert render_key({"frames": 2}, package) != key
