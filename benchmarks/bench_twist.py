@@ -100,9 +100,13 @@ def summarize(runs: list[dict]) -> dict:
                 values = [t[key] for t in ts if np.isfinite(t[key])]
                 return float(np.mean(values)) if values else float("nan")
             gains = [t["gain"] for t in ts]
+            se = np.array([t.get("gain_stderr", float("nan")) for t in ts])
+            # the mean gain's standard error from the frames' noise (the renders independent)
+            gain_se = float(np.sqrt(np.nansum(se ** 2)) / np.isfinite(se).sum()) if np.isfinite(se).any() else np.nan
             summary[cond][link] = {"seeds": len(ts), "gain": mean("gain"), "gain_min": float(np.nanmin(gains)) if
                                    np.isfinite(gains).any() else float("nan"),
                                    "gain_max": float(np.nanmax(gains)) if np.isfinite(gains).any() else float("nan"),
+                                   "gain_stderr": gain_se,
                                    "rate_rmse_deg": mean("rate_rmse_deg"),
                                    "rate_rmse_deg_worst": max(t["rate_rmse_deg"] for t in ts),
                                    "direction_accuracy": mean("direction_accuracy"),
@@ -124,13 +128,14 @@ def print_summary(summary: dict) -> None:
                 continue
             no_twist = "no twist" in cond
             rows.append((cond, link, s["seeds"],
-                         "-" if no_twist else f"{s['gain']:.3f} ({s['gain_min']:.2f}-{s['gain_max']:.2f})",
+                         "-" if no_twist else f"{s['gain']:.3f} +- {s['gain_stderr']:.3f} ({s['gain_min']:.2f}-"
+                                              f"{s['gain_max']:.2f})",
                          f"{s['rate_rmse_deg']:.2f} ({s['rate_rmse_deg_worst']:.2f})",
                          "-" if no_twist else f"{100 * s['direction_accuracy']:.1f} %",
                          f"{s['window_error_median_deg']:.1f} ({s['window_error_worst_deg']:.1f})",
                          f"{s['max_abs_twist_deg']:.1f}" if no_twist else "",
                          f"{links['marker_rmse_mm_worst']:.2f}", f"{100 * s['estimated_fraction']:.0f} %"))
-    print(table(rows, ("condition", "link", "seeds", "gain mean (range)", "rate RMSE deg/frame mean (worst)",
+    print(table(rows, ("condition", "link", "seeds", "gain mean +- SE (range)", "rate RMSE deg/frame mean (worst)",
                        "direction", "1-s window deg mean (worst)", "max |twist| deg", "marker RMSE mm worst",
                        "estimated")))
 

@@ -421,6 +421,22 @@ def test_a_link_first_seen_in_a_fast_twist_is_measured_from_its_second_increment
         assert np.all(np.abs(d["rate"][2:] - true[2:]) < 5.0), (link, d["rate"], true)  # NaN fails too
 
 
+def test_the_gain_standard_error_is_the_spread_of_the_gain_over_noise(rng):
+    """A walk-like truth (about 1 deg/frame, 120 frames) read with 0.6 deg/frame of noise: the gain's standard
+    error from one render matches the spread of the gain over 400 renders, and the gain itself has no bias."""
+    from twistcap.evaluation import gain, gain_stderr
+
+    true = np.sin(np.arange(120) / 6.0) * 1.4
+    gains, errors = [], []
+    for _ in range(400):
+        est = 0.95 * true + rng.normal(0.0, 0.6, true.shape)
+        gains.append(gain(est, true))
+        errors.append(gain_stderr(est, true))
+    assert np.mean(gains) == pytest.approx(0.95, abs=0.01)
+    assert np.median(errors) == pytest.approx(np.std(gains), rel=0.15)  # about 0.05
+    assert np.isnan(gain_stderr(np.array([1.0, 2.0]), np.array([1.0, 2.0])))  # too few frames
+
+
 def test_window_error_counts_a_missed_increment(tmp_path):
     """The 1-s window error is the change of the reported cumulative twist against the truth's: a frame without
     a rate (too few flows) costs the increment it missed; windows with more than 5 % of such frames are not

@@ -39,6 +39,23 @@ def gain(estimated: np.ndarray, true: np.ndarray) -> float:
     return float(np.sum(estimated[ok] * true[ok]) / denominator)
 
 
+def gain_stderr(estimated: np.ndarray, true: np.ndarray) -> float:
+    """Standard error of :func:`gain` from the scatter of the estimates about it, as if each frame's error were
+    independent: how far a render's gain may fall from the instrument's own by the frames' noise alone. On
+    short, slow recordings (a walk's forearm turns about 1 deg/frame) it is several hundredths.
+
+    >>> t = np.tile([1.0, -1.0], 50)
+    >>> round(gain_stderr(t + np.tile([0.1, 0.1, -0.1, -0.1], 25), t), 4)
+    0.0101
+    """
+    ok = np.isfinite(estimated) & np.isfinite(true)
+    g = gain(estimated, true)
+    if not np.isfinite(g) or ok.sum() < 3:
+        return float("nan")
+    residual = estimated[ok] - g * true[ok]
+    return float(np.sqrt(np.sum(residual ** 2) / (ok.sum() - 1) / np.sum(true[ok] ** 2)))
+
+
 def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float = 1.0,
                 max_gap_fraction: float = 0.05) -> dict:
     est = read_twist_csv(out / "twist.csv")
@@ -65,6 +82,7 @@ def score_twist(out: Path, truth, *, window_s: float = 1.0, min_rate_deg: float 
         result[link] = {
             "frames": int(len(rate)), "estimated_fraction": float(have[1:].mean()) if len(rate) > 1 else 0.0,
             "gain": gain(rate[have], true_rate[have]),
+            "gain_stderr": gain_stderr(rate[have], true_rate[have]),
             "direction_accuracy": float(direction_ok.mean()) if fast.any() else float("nan"),
             "frames_true_rate_ge_1": int(fast.sum()),
             "rate_rmse_deg": float(np.sqrt(np.mean((rate[have] - true_rate[have]) ** 2))) if have.any() else float("nan"),
@@ -98,10 +116,11 @@ def format_evaluation(result: dict) -> str:
         lines.append(f"{name:<13} {100 * m['detection_rate']:7.2f} %  {m['rmse_mm']:7.2f}")
     if "twist" in result:
         lines.append("")
-        lines.append("link          gain   direction ok   rate RMSE   1-s window error   final error   estimated")
-        lines.append("                     (|true|>=1)    deg/frame   median / p90 deg   deg")
+        lines.append("link          gain +- SE     direction ok  rate RMSE  1-s window error  final error  estimated")
+        lines.append("                            (|true|>=1)   deg/frame  median / p90 deg  deg")
         for link, t in result["twist"].items():
-            lines.append(f"{link:<13} {t['gain']:4.2f}   {100 * t['direction_accuracy']:8.1f} %   "
+            lines.append(f"{link:<13} {t['gain']:4.2f} +- {t.get('gain_stderr', float('nan')):4.2f}   "
+                         f"{100 * t['direction_accuracy']:8.1f} %   "
                          f"{t['rate_rmse_deg']:9.3f}   {t['window_error_median_deg']:6.2f} / "
                          f"{t['window_error_p90_deg']:6.2f}     {t['final_twist_error_deg']:+7.2f}     "
                          f"{100 * t['estimated_fraction']:5.1f} %")
