@@ -116,12 +116,16 @@ def format_evaluation(result: dict) -> str:
         lines.append(f"{name:<13} {100 * m['detection_rate']:7.2f} %  {m['rmse_mm']:7.2f}")
     if "twist" in result:
         lines.append("")
-        lines.append("link          gain +- SE     direction ok  rate RMSE  1-s window error  final error  estimated")
-        lines.append("                            (|true|>=1)   deg/frame  median / p90 deg  deg")
+        header = ("link", "gain +- SE", "direction ok", "rate RMSE", "1-s window error", "final error",
+                  "estimated")
+        units = ("", "", "(|true|>=1)", "deg/frame", "median / p90 deg", "deg", "")
+        widths = (13, 12, 12, 9, 16, 11, 9)
+        lines.append("  ".join(f"{h:<{w}}" for h, w in zip(header, widths)).rstrip())
+        lines.append("  ".join(f"{u:<{w}}" for u, w in zip(units, widths)).rstrip())
         for link, t in result["twist"].items():
-            lines.append(f"{link:<13} {t['gain']:4.2f} +- {t.get('gain_stderr', float('nan')):4.2f}   "
-                         f"{100 * t['direction_accuracy']:8.1f} %   "
-                         f"{t['rate_rmse_deg']:9.3f}   {t['window_error_median_deg']:6.2f} / "
-                         f"{t['window_error_p90_deg']:6.2f}     {t['final_twist_error_deg']:+7.2f}     "
-                         f"{100 * t['estimated_fraction']:5.1f} %")
+            cells = (link, f"{t['gain']:.2f} +- {t.get('gain_stderr', float('nan')):.2f}",
+                     f"{100 * t['direction_accuracy']:.1f} %", f"{t['rate_rmse_deg']:.3f}",
+                     f"{t['window_error_median_deg']:.2f} / {t['window_error_p90_deg']:.2f}",
+                     f"{t['final_twist_error_deg']:+.2f}", f"{100 * t['estimated_fraction']:.1f} %")
+            lines.append("  ".join(f"{c:<{w}}" for c, w in zip(cells, widths)).rstrip())
     return "\n".join(lines)
