@@ -136,7 +136,7 @@ def print_summary(summary: dict) -> None:
                          f"{s['max_abs_twist_deg']:.1f}" if no_twist else "",
                          f"{links['marker_rmse_mm_worst']:.2f}", f"{100 * s['estimated_fraction']:.0f} %"))
     print(table(rows, ("condition", "link", "seeds", "gain mean +- SE (range)", "rate RMSE deg/frame mean (worst)",
-                       "direction", "1-s window deg mean (worst)", "max |twist| deg", "marker RMSE mm worst",
+                       "direction", "1-s window deg mean (worst)", "max abs twist deg", "marker RMSE mm worst",
                        "estimated")))
 
 
