@@ -125,3 +125,25 @@ def test_a_results_file_cut_inside_its_last_row_names_that_line(base, tmp_path, 
     capsys.readouterr()
     assert main([a.format(out=out, tmp=tmp_path) for a in argv]) == 2
     assert f"{out / name}:{len(lines)}: row has missing fields" in capsys.readouterr().err
+
+
+def test_a_damaged_matrix_in_stereo_yaml_is_one_line_not_an_abort(base, tmp_path):
+    """Three bytes damaged in a stereo.yaml that calibrate-stereo or synth wrote (found by the fuzz test above):
+    OpenCV parses the file, but ``FileNode.mat()`` on the damaged nodes corrupted the heap and aborted the whole
+    process ("double free or corruption"), a pytest worker with it. Matrices are now read element by element.
+    Run in a process of its own, so that an abort fails this test only."""
+    import subprocess
+    import sys
+
+    rec = tmp_path / "stereo"
+    shutil.copytree(base / "stereo", rec)
+    data = (rec / "stereo.yaml").read_bytes()
+    data = data.replace(b"sizes: [ 5 ]", b"sizes: [\xdf5 ]", 1)
+    i = data.index(b"dt: d\n", data.index(b"K2:")) + 5
+    data = data[:i] + b"\xf5" + data[i + 1:]
+    j = data.index(b"cols", data.index(b"R2:")) + 1
+    (rec / "stereo.yaml").write_bytes(data[:j] + b"\x90" + data[j + 1:])
+    proc = subprocess.run([sys.executable, "-m", "twistcap.cli", "info", str(rec)], capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stderr[-500:]
+    assert proc.stderr.strip().splitlines() == [f"twistcap: error: {rec / 'stereo.yaml'}: D1 is not a matrix (needs "
+                                                "integer sizes, or rows and cols, and a data list)"]

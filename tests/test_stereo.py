@@ -68,7 +68,7 @@ def test_stereo_yaml_minimal_fields_and_errors(tmp_path):
     back = read_stereo_yaml(tmp_path / "stereo.yaml")  # rectification computed
     assert back.Q is not None and back.baseline_m == pytest.approx(0.1)
     (tmp_path / "bad.yaml").write_text("%YAML:1.0\n---\nK1: 3\n")
-    with pytest.raises(InputError, match="bad.yaml: malformed stereo calibration"):
+    with pytest.raises(InputError, match="bad.yaml: K1 is not a matrix"):
         read_stereo_yaml(tmp_path / "bad.yaml")
     (tmp_path / "part.yaml").write_text("%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n")
     with pytest.raises(InputError, match="part.yaml: missing K1, D1, K2, D2, R, T"):

@@ -182,6 +182,32 @@ def write_stereo_yaml(path: str | os.PathLike, calib: StereoCalibration) -> None
     os.replace(tmp, path)
 
 
+def _matrix_node(node, where: str) -> np.ndarray | None:
+    """An ``opencv-matrix`` (rows, cols, data) or ``opencv-nd-matrix`` (sizes, data) node as a float64 array,
+    read element by element; None when the node is absent. ``FileNode.mat()`` is not used: on some damaged nodes
+    it aborts the whole process instead of raising."""
+    if node.empty():
+        return None
+    if not node.isMap():
+        raise InputError(f"{where} is not a matrix")
+    sizes, data = node.getNode("sizes"), node.getNode("data")
+    if not sizes.empty():
+        dims = [sizes.at(i) for i in range(sizes.size())] if sizes.isSeq() else [sizes]
+    else:
+        dims = [node.getNode("rows"), node.getNode("cols")]
+    if data.empty() or not data.isSeq() or not dims or len(dims) > 2 or not all(d.isInt() for d in dims):
+        raise InputError(f"{where} is not a matrix (needs integer sizes, or rows and cols, and a data list)")
+    shape = tuple(int(d.real()) for d in dims)
+    count = int(np.prod(shape))
+    if not all(1 <= n <= 64 for n in shape) or data.size() != count:
+        raise InputError(f"{where}: a matrix of shape {shape} needs {count} values, got {data.size()}")
+    items = [data.at(i) for i in range(count)]
+    if not all(item.isReal() or item.isInt() for item in items):
+        raise InputError(f"{where}: the matrix holds a value that is not a number")
+    values = np.array([item.real() for item in items], dtype=np.float64)
+    return values.reshape(shape if len(shape) == 2 else (shape[0], 1))
+
+
 def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:
     """Read stereo.yaml; K1, D1, K2, D2, R, T, image_width, image_height are required, the rectification is
     computed when R1, R2, P1, P2, Q are absent."""
@@ -196,11 +222,7 @@ def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:
         raise InputError(f"{path}: not an OpenCV FileStorage file")
     try:
         def mat(name: str) -> np.ndarray | None:
-            node = fs.getNode(name)
-            if node.empty():
-                return None
-            m = node.mat()
-            return None if m is None else np.asarray(m, dtype=np.float64)
+            return _matrix_node(fs.getNode(name), f"{path}: {name}")
 
         values = {name: mat(name) for name in REQUIRED}
         missing = [k for k, v in values.items() if v is None]
