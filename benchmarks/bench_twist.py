@@ -51,6 +51,7 @@ def conditions() -> dict[str, dict]:
         "independent noise 0.6 Hz": {"frames": 180, "parametric.twist_hz": 0.6, **INDEPENDENT},
         "independent noise 1.0 Hz": {"frames": 180, "parametric.twist_hz": 1.0, **INDEPENDENT},
         "independent noise, no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0, **INDEPENDENT},
+        "no depth noise 0.6 Hz": {"frames": 180, "parametric.twist_hz": 0.6, "sensor.depth_noise_k": 0.0},
     }
     if MOCAP.exists():
         c["tennis serve (60 fps)"] = {"frames": 360, "fps": 60.0, "motion": "c3d", "c3d_start_s": 3.0,
