@@ -204,8 +204,7 @@ def _matrix_node(node, where: str) -> np.ndarray | None:
     items = [data.at(i) for i in range(count)]
     if not all(item.isReal() or item.isInt() for item in items):
         raise InputError(f"{where}: the matrix holds a value that is not a number")
-    values = np.array([item.real() for item in items], dtype=np.float64)
-    return values.reshape(shape if len(shape) == 2 else (shape[0], 1))
+    return np.array([item.real() for item in items], dtype=np.float64).reshape(shape)  # as FileNode.mat() shapes it
 
 
 def read_stereo_yaml(path: str | os.PathLike) -> StereoCalibration:

@@ -16,7 +16,8 @@ import uuid
 from pathlib import Path
 
 # What a render depends on, relative to the package: the renderer, the geometry and camera model it uses,
-# the image and recording writers, the configuration loader, and the C3D reader and gap filler of C3D motion.
+# the image and recording writers, the configuration loader, and the C3D reader and gap filler of C3D motion
+# (not this module: how renders are kept does not change them).
 _SOURCES = ("synth/*.py", "geometry.py", "types.py", "_configload.py", "calib/camera.py", "io/images.py",
             "io/twistcap_layout.py", "export/formats.py", "kinematics/*.py")
 
@@ -26,10 +27,21 @@ def render_key(overrides: dict, package: Path | None = None) -> str:
     The source is hashed as its syntax tree, so that an edit of comments or layout alone keeps the renders."""
     package = package or Path(__file__).resolve().parents[1]
     digest = hashlib.sha1(json.dumps(overrides, sort_keys=True, default=str).encode())
-    for pattern in _SOURCES:
-        for path in sorted(package.glob(pattern)):
-            digest.update(ast.dump(ast.parse(path.read_bytes(), filename=str(path))).encode())
+    digest.update(_source_trees(package))
     return digest.hexdigest()[:12]
+
+
+_SOURCE_TREES: dict[tuple, bytes] = {}  # parsing the sources takes 60 ms; a test run asks a hundred times
+
+
+def _source_trees(package: Path) -> bytes:
+    """The dumped syntax trees of the renderer's sources, parsed again only when a file changed."""
+    paths = [path for pattern in _SOURCES for path in sorted(package.glob(pattern)) if path.name != "cache.py"]
+    stamp = tuple((str(path), path.stat().st_mtime_ns, path.stat().st_size) for path in paths)
+    if stamp not in _SOURCE_TREES:
+        _SOURCE_TREES[stamp] = b"".join(ast.dump(ast.parse(path.read_bytes(), filename=str(path))).encode()
+                                        for path in paths)
+    return _SOURCE_TREES[stamp]
 
 
 def cached_recording(cache: str | os.PathLike, name: str, **overrides) -> Path:
