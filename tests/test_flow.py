@@ -1,6 +1,7 @@
 """Invisible markers: HCH descriptors (kernels vs NumPy reference), invariance, 3D flow accuracy against
 synthetic ground truth and real pairs, the DIS baseline."""
 
+import types
 from dataclasses import replace
 
 import cv2
@@ -14,8 +15,9 @@ from twistcap.calib import depth_to_points, ray_map
 from twistcap.config import FlowConfig, HCHConfig
 from twistcap.flow import dis_flow, hch_descriptors, hch_flow, histogram_distance, prepare_frame, sample_markers
 from twistcap.flow import _coherence_kernels as CK, _hch_kernels as HK, _lk_kernels as LK
-from twistcap.flow.hch import plane_point
-from twistcap.flow.match import describe_pixels
+from twistcap.flow import _surface_kernels as SK
+from twistcap.flow.lk import surface_depth
+from twistcap.flow.match import _fit_surfaces, _lift, describe_pixels
 from twistcap.geometry import axis_angle_matrix, rigid
 from twistcap.io import open_recording, read_color, read_depth
 from twistcap.io.trajectory import read_trajectory_log
@@ -59,9 +61,6 @@ def test_descriptor_kernel_matches_numpy_reference(hch, short_recording):
     # (the kernel takes the covariance from raw moments about p: agreement to rounding, ~1e-7)
     np.testing.assert_allclose(ff.cache.store[slots][valid], desc[valid], atol=1e-6)
     np.testing.assert_allclose(ff.cache.planes[slots][valid], plane[valid], atol=1e-7)
-    planes = np.empty((len(pixels), 6))
-    HK.fit_planes(ff.points, ff.fx, pixels[:, 0], pixels[:, 1], hch.radius_m, hch.min_points, planes)
-    np.testing.assert_allclose(planes[valid], plane[valid], atol=1e-7)
     mode = int(HK.pack_params(hch)[HK.P_DIST])
     from twistcap.flow.hch import total_weight
 
@@ -200,12 +199,72 @@ def test_real_icl_pair_hch_no_worse_than_dis():
     assert res["hch"][0] <= res["dis"][0]
 
 
-def test_plane_point_lies_on_the_ray_and_the_plane():
-    plane = np.array([[0.1, 0.0, 1.0, 0.0, 0.0, -1.0], [0.0, 0.0, 2.0, 0.0, -np.sqrt(0.5), -np.sqrt(0.5)]])
-    rays = np.array([[0.1, 0.0], [0.0, 0.2]])
-    p = plane_point(plane, rays)
-    assert np.allclose(p[:, :2] / p[:, 2:], rays)
-    assert np.allclose(np.sum((p - plane[:, :3]) * plane[:, 3:], axis=1), 0)
+@pytest.mark.parametrize("tilt_deg", [0.0, 45.0, 60.0])
+def test_flow_ends_are_lifted_onto_a_plane_fitted_along_the_rays(tilt_deg):
+    """A flow's end lies where its viewing ray meets the plane of the neighbourhood: exactly on a noise-free plane,
+    and without bias under the sensor's depth noise (sigma_z = 0.0015 z^2, along the rays) at an edge of a
+    plane turned away from the camera, where a principal-axes plane through the cut neighbourhood's centroid
+    read the depth 0.17-0.20 mm far at 45-60 deg (that fit takes the noise as across the plane, and tilts it)."""
+    fx, size = 525.0, 120
+    v, u = np.mgrid[:size, :size].astype(np.float64)
+    rx, ry = (u - size / 2) / fx, (v - size / 2) / fx
+    t = np.radians(tilt_deg)
+    true_z = 1.0 / (1.0 - np.tan(t) * rx)  # the plane z = 1 + tan(t) x, through (0, 0, 1)
+    true_z[:, size // 2 + 4:] = np.nan  # cut 4 px to the right of the pixels lifted
+    px = np.stack([np.full(80, size // 2 + 2), np.arange(20, 100)], 1)
+    rays = np.stack([rx[px[:, 1], px[:, 0]] + 0.3 / fx, ry[px[:, 1], px[:, 0]] - 0.2 / fx], 1)  # sub-pixel
+    expected = 1.0 / (1.0 - np.tan(t) * rays[:, 0])
+    hch = HCHConfig()
+
+    def lifted(z):
+        points = np.stack([rx * z, ry * z, z], -1).astype(np.float32)
+        return _lift(types.SimpleNamespace(points=points, fx=fx), px, rays, hch)
+
+    exact = lifted(true_z)
+    np.testing.assert_allclose(exact[:, :2] / exact[:, 2:], rays, atol=1e-12)
+    np.testing.assert_allclose(exact[:, 2], expected, atol=2e-6)  # float32 points
+    rng = np.random.default_rng(0)
+    errors = [lifted(true_z * (1 + 0.0015 * true_z * rng.standard_normal(true_z.shape)))[:, 2] - expected
+              for _ in range(30)]
+    assert abs(np.mean(errors)) < 1.2e-4  # measured: 0.03-0.10 mm (towards the camera)
+
+
+def _cylinder_points(fx: float = 525.0, radius: float = 0.04, depth: float = 1.0, size: int = 160) -> np.ndarray:
+    """Point map (H, W, 3) of a vertical cylinder (axis through (0, y, depth)) seen by a pinhole camera; NaN off it."""
+    v, u = np.mgrid[:size, :size].astype(np.float64)
+    rx, ry = (u - size / 2) / fx, (v - size / 2) / fx
+    # ray (rx, ry, 1) t meets (x)^2 + (z - depth)^2 = radius^2: the nearer root
+    a, b, c = rx ** 2 + 1, -2 * depth, depth ** 2 - radius ** 2
+    with np.errstate(invalid="ignore"):
+        t = (-b - np.sqrt(b * b - 4 * a * c)) / (2 * a)
+    return np.stack([rx * t, ry * t, t], axis=-1)
+
+
+def test_the_warp_surface_follows_a_limb_curving_away_where_a_plane_does_not():
+    """A window at a limb's flank sees the surface curve away from its plane: the quadric fitted to the
+    neighbourhood puts each window pixel's depth on the cylinder (within 0.05 mm), where the plane is off by
+    up to 2 mm at the window's rim; kernel and NumPy reference agree."""
+    points, fx, size = _cylinder_points(), 525.0, 160
+    radius = 0.012
+    us = np.arange(size // 2, size // 2 + 20, 3)  # from facing the camera to about 60 deg round the flank
+    px = np.stack([us, np.full(len(us), size // 2)], axis=1)
+    surfaces = _fit_surfaces(types.SimpleNamespace(points=points, fx=fx), px, HCHConfig(radius_m=radius, min_points=10))
+    assert np.isfinite(surfaces).all()
+    worst_quadric = worst_plane = 0.0
+    for (u, v), s in zip(px, surfaces):
+        du, dv = np.meshgrid(np.arange(-5, 6), np.arange(-5, 6))
+        x, y = (u + du.ravel()).astype(int), (v + dv.ravel()).astype(int)
+        true = points[y, x, 2]
+        near = np.isfinite(true) & (np.linalg.norm(points[y, x] - points[v, u], axis=1) < radius)
+        rays = np.stack([(x - size / 2) / fx, (y - size / 2) / fx, np.ones(len(x))], axis=1)[near]
+        quadric = surface_depth(s, rays)
+        kernel = np.array([SK.ray_depth(s, r[0], r[1]) for r in rays])
+        np.testing.assert_allclose(kernel, quadric, atol=1e-9)
+        plane = (s[:3] @ s[3:6]) / (rays @ s[3:6])
+        worst_quadric = max(worst_quadric, np.max(np.abs(quadric - true[near])))
+        worst_plane = max(worst_plane, np.max(np.abs(plane - true[near])))
+    assert worst_quadric < 5e-5  # measured: 0.008 mm
+    assert worst_plane > 1e-3  # measured: 1.9 mm
 
 
 def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
@@ -226,8 +285,8 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     gx, gy = gradients(T)
     out, ok = np.empty((len(px), 2)), np.zeros(len(px), bool)
     k = np.array([rec.camera.fx, rec.camera.fy, rec.camera.cx, rec.camera.cy])
-    planes = np.array([ffa.cache.planes[slot] for slot in describe_pixels(ffa, px)])
-    plain = (np.eye(4), k, planes, False, False)
+    surfaces = _fit_surfaces(ffa, px, config.hch)
+    plain = (np.eye(4), k, surfaces, False, False)
     LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False, *plain)
     assert ok.sum() > 40
     np.testing.assert_array_equal(ok, ok_ref)
@@ -242,10 +301,10 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     # Warped (the forearm's true motion between the frames) and contrast-normalised windows: the twins agree too.
     motion = _body_motion(truth, "R_FOREARM", 3, 4)
     ref_w, ok_w_ref = masked_lk_reference(T, I, ffa.points, px, init, 6, 0.012, 12, 0.01, 1.0, symmetric=True,
-                                          motion=motion, intrinsics=k, gain=True, planes=planes)
+                                          motion=motion, intrinsics=k, gain=True, surfaces=surfaces)
     out_w, ok_w = np.empty((len(px), 2)), np.zeros(len(px), bool)
     LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_w, ok_w, True,
-                motion, k, planes, True, True)
+                motion, k, surfaces, True, True)
     np.testing.assert_array_equal(ok_w, ok_w_ref)
     np.testing.assert_allclose(out_w[ok_w], ref_w[ok_w], atol=1e-5)
     assert ok_w.sum() > 30 and not np.allclose(out_w[ok_w & ok_s], out_s[ok_w & ok_s])
@@ -262,7 +321,8 @@ def _body_motion(truth, body: str, a: int, b: int) -> np.ndarray:
 def test_warped_windows_read_the_whole_of_the_twists_image_motion(tmp_path):
     """A twisting limb's image motion varies across a Lucas-Kanade window. A translating window cut by the surface
     mask at a flank reads the inner, faster motion; mirrored masks read more of it; windows that follow the
-    predicted motion (the RGB-D default, ``lk_warp``) read all of it, at the fastest twist of the benchmark."""
+    predicted motion (the RGB-D default, ``lk_warp``) read it within 6 %, at the fastest twist of the benchmark.
+    (What the warp is for, the twist read true, is pinned in tests/test_twist.py on a noise-free render.)"""
     from twistcap.calib import project
 
     from tests.conftest import make_recording
@@ -291,9 +351,10 @@ def test_warped_windows_read_the_whole_of_the_twists_image_motion(tmp_path):
             measured_parts.append(flow.end_px[ok] - flow.start_px[ok] - affine)
         t, m = np.concatenate(true_parts), np.concatenate(measured_parts)
         slopes[name] = float(np.sum(m * t) / np.sum(t * t))
-    # measured here (14 deg/frame, correlated depth noise): 0.83 (surface), 0.95 (symmetric), 0.98 (warped)
-    assert slopes["surface"] < 0.9 < slopes["symmetric"] < slopes["warped"]
-    assert 0.96 < slopes["warped"] < 1.04
+    # measured here (14 deg/frame, correlated depth noise): 0.83 (surface), 0.95 (symmetric), 0.94 (warped; 0.98
+    # when warped on the plane, which reads the whole twist 2 % short: docs/history.md, 2026-12-17)
+    assert slopes["surface"] < 0.9 < slopes["symmetric"]
+    assert 0.93 < slopes["warped"] < 1.06
 
 
 def test_masked_backward_check_keeps_the_flows_of_a_fast_turning_forearm(tmp_path):

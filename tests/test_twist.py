@@ -550,3 +550,16 @@ def test_the_profile_is_learnt_only_where_the_slopes_show_it(true_beta):
             assert limb.beta(0.5) == 0.0, seed
         else:
             assert limb.beta(0.5) == pytest.approx(1.0, abs=0.2), seed
+
+
+def test_the_twist_reads_true_without_depth_noise_to_hide_a_bias(tmp_path):
+    """Without depth noise the twist read 2 % short (0.979, 0.974 here): Lucas-Kanade windows warped on their
+    neighbourhood's plane, where a limb's flank curves away within the window. Warped on the quadric fitted to the
+    neighbourhood they read true. On the default sensor the bias was hidden: its noise, through the planes that
+    lifted the flows' ends (tests/test_flow.py), pushed the other way."""
+    from twistcap.evaluation import score_twist
+
+    path = make_recording(tmp_path, "scene", frames=40, **{"parametric.twist_hz": 0.6, "sensor.depth_noise_k": 0.0})
+    run(open_recording(path), load_session_config(path / "markers.toml"), tmp_path / "out")
+    gains = {link: s["gain"] for link, s in score_twist(tmp_path / "out", SynthTruth(path)).items()}
+    assert all(abs(g - 1.0) < 0.015 for g in gains.values()), gains  # measured: 0.994, 0.991

@@ -2,8 +2,8 @@
 
 ``describe`` computes one descriptor exactly as :func:`twistcap.flow.hch.hch_descriptors` does (checked by
 tests/test_flow.py); ``match`` and ``match_back`` search candidates with a per-frame descriptor cache so that a
-pixel is described once per frame however many searches visit it; ``fit_planes`` and ``depth_range`` give the
-neighbourhood planes and depth spans the matching and the refinement use.
+pixel is described once per frame however many searches visit it; ``depth_range`` gives the depth span of a
+window, which the refinement uses.
 """
 
 from __future__ import annotations
@@ -377,24 +377,6 @@ def match_back(desc_b_slots, store_b, start_uv, radius, step, params, mode, tota
                     best, bu, bv = d, u, v
         if bu >= 0:
             out_uv[i, 0], out_uv[i, 1] = bu, bv
-
-
-@njit(cache=True, nogil=True)
-def fit_planes(points, fx, us, vs, radius, min_points, out):
-    """Plane (centroid, normal towards the camera) of N(p) at integer pixels: the geometry half of
-    ``describe``, for end points refined below the pixel grid."""
-    H, W = points.shape[0], points.shape[1]
-    for i in range(len(us)):
-        u, v = us[i], vs[i]
-        out[i, :] = np.nan
-        if u < 0 or u >= W or v < 0 or v >= H:
-            continue
-        buf, n = _neighbours(points, u, v, radius, fx)
-        if n < min_points or n == 0:
-            continue
-        _, _, _, cx, cy, cz, nv = _plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
-        out[i, 0], out[i, 1], out[i, 2] = cx, cy, cz
-        out[i, 3], out[i, 4], out[i, 5] = nv[0], nv[1], nv[2]
 
 
 @njit(cache=True, nogil=True)

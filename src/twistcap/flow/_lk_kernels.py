@@ -1,5 +1,5 @@
 """numba kernels of the Lucas-Kanade refinement of the flows: ``masked_lk`` (RGB-D: windows warped by the
-predicted motion, on the neighbourhood's plane, with a gain field and an offset) and ``stereo_lk`` (the
+predicted motion, on the neighbourhood's quadric surface, with a gain field and an offset) and ``stereo_lk`` (the
 disparity of a rectified pair), twins of the NumPy reference in :mod:`twistcap.flow.lk` (tests/test_flow.py,
 tests/test_stereo.py)."""
 
@@ -11,7 +11,8 @@ import numpy as np
 from numba import njit
 
 from .._numba import FASTMATH as _FAST
-from .._numba import symmetric_adjugate3
+from .._numba import solve_spd, symmetric_adjugate3
+from ._surface_kernels import ray_depth
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _clamp(v, lo, hi):
@@ -65,14 +66,13 @@ def _same_surface(points, y, x, px, py, pz, radius):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _predicted_px(plane, y, x, motion, k):
-    """Where the point seen at pixel (x, y) on ``plane`` (centroid, unit normal) projects after the rigid ``motion``
-    (4x4): (u, v), NaN if unknown."""
+def _predicted_px(surface, y, x, motion, k):
+    """Where the point seen at pixel (x, y) on ``surface`` (``_surface_kernels``, 15 numbers) projects after the
+    rigid ``motion`` (4x4): (u, v), NaN if unknown."""
     rx, ry = (x - k[2]) / k[0], (y - k[3]) / k[1]
-    den = plane[3] * rx + plane[4] * ry + plane[5]
-    if not abs(den) > 1e-9:
+    depth = ray_depth(surface, rx, ry)
+    if not depth > 0:
         return np.nan, np.nan
-    depth = (plane[0] * plane[3] + plane[1] * plane[4] + plane[2] * plane[5]) / den
     px, py, pz = rx * depth, ry * depth, depth
     X = motion[0, 0] * px + motion[0, 1] * py + motion[0, 2] * pz + motion[0, 3]
     Y = motion[1, 0] * px + motion[1, 1] * py + motion[1, 2] * pz + motion[1, 3]
@@ -83,43 +83,16 @@ def _predicted_px(plane, y, x, motion, k):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def _solve_spd4(M, r, out, L, y):
-    """Solve the symmetric positive (semi)definite 4x4 system M out = r, upper triangle of M filled (Cholesky,
-    with a tiny ridge; ``L`` (4, 4) and ``y`` (4,) are scratch): np.linalg.solve costs more than the window's
-    whole fit."""
-    for i in range(4):
-        for j in range(i + 1):
-            acc = M[j, i] if j <= i else M[i, j]
-            if i == j:
-                acc += 1e-9 * (1.0 + M[i, i])
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            if i == j:
-                L[i, i] = math.sqrt(acc) if acc > 0 else 1e-12
-            else:
-                L[i, j] = acc / L[j, j]
-    for i in range(4):
-        acc = r[i]
-        for k in range(i):
-            acc -= L[i, k] * y[k]
-        y[i] = acc / L[i, i]
-    for i in range(3, -1, -1):
-        acc = y[i]
-        for k in range(i + 1, 4):
-            acc -= L[k, i] * out[k]
-        out[i] = acc / L[i, i]
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST)
 def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations, eps, min_eigenvalue, out, ok,
-              symmetric, motion, intrinsics, planes, warp, gain):
+              symmetric, motion, intrinsics, surfaces, warp, gain):
     """Twin of :func:`twistcap.flow.lk.masked_lk_reference` (``gx``, ``gy`` from its ``gradients``).
 
     ``warp``: each window pixel is sampled where the predicted rigid ``motion`` (4x4, camera frame) moves it
     relative to the centre, so that the translation solved for is the centre's even where the motion varies across
-    the window (a turning limb). The window's surface is the plane of its neighbourhood (``planes`` (M, 6):
-    centroid, unit normal; pixels are lifted onto it along their rays with ``intrinsics`` fx, fy, cx, cy, and
-    moved points projected the same way): raw depths' noise, times the rotation, would move the pixels around.
+    the window (a turning limb). The window's surface is the quadric fitted to its neighbourhood (``surfaces``
+    (M, 15), :mod:`twistcap.flow._surface_kernels`; pixels are lifted onto it along their rays with
+    ``intrinsics`` fx, fy, cx, cy, and moved points projected the same way): raw depths' noise, times the
+    rotation, would move the pixels around.
     ``gain``: the sampled window is compared under a gain that varies linearly across it, and an offset, fitted
     each iteration (a shading that changes as the surface turns through it; a uniform gain is not enough where
     the shading's gradient is as strong as a faint print's)."""
@@ -147,7 +120,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
         px0, py0, pz0 = points_a[v, u, 0], points_a[v, u, 1], points_a[v, u, 2]
         cu = cv = 0.0
         if warp:
-            cu, cv = _predicted_px(planes[i], v, u, motion, intrinsics)
+            cu, cv = _predicted_px(surfaces[i], v, u, motion, intrinsics)
             if not (cu == cu and cv == cv):
                 continue
         n = 0
@@ -165,7 +138,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                     continue  # its mirror image through the centre must be on the surface too
                 ox, oy = float(dxi), float(dyi)
                 if warp:
-                    wu, wv = _predicted_px(planes[i], y, x, motion, intrinsics)
+                    wu, wv = _predicted_px(surfaces[i], y, x, motion, intrinsics)
                     if not (wu == wu and wv == wv):
                         continue
                     ox, oy = wu - cu, wv - cv
@@ -232,7 +205,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                 M[1, 1], M[1, 2], M[1, 3] = m11, m12, m13
                 M[2, 2], M[2, 3], M[3, 3] = m22, m23, float(n)
                 r4[0], r4[1], r4[2], r4[3] = q0, q1, q2, q3
-                _solve_spd4(M, r4, coef, Lc, yc)
+                solve_spd(M, r4, 4, coef, Lc, yc)
                 for k in range(n):
                     s_vals[k] = (coef[0] + (coef[1] * ddx[k] + coef[2] * ddy[k]) / half) * s_vals[k] + coef[3]
             else:

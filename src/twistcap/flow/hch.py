@@ -265,11 +265,3 @@ def histogram_distance(a: np.ndarray, b: np.ndarray, config: HCHConfig) -> np.nd
         return 1.0 - np.minimum(a, b).sum(axis=-1) / W
     bc = np.sqrt(a * b).sum(axis=-1) / W
     return np.sqrt(np.clip(1.0 - bc, 0.0, None))
-
-
-def plane_point(plane: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """Where the viewing rays (M, 2) (normalised x, y) meet the fitted planes (M, 6): denoised 3D points."""
-    d = np.concatenate([rays, np.ones((len(rays), 1))], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.sum(plane[:, 3:] * plane[:, :3], axis=1) / np.sum(plane[:, 3:] * d, axis=1)
-    return d * t[:, None]

@@ -57,11 +57,33 @@ def _cubic_row(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return rows[0] * (1 - fy) + rows[1] * fy
 
 
+def surface_depth(surface: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """Depth at which rays (..., 3) with z = 1 meet a local quadric surface (15,) (``_surface_kernels``): along a
+    ray the height above the plane is a quadratic in the depth; its root nearer the plane, or the plane's depth
+    where the ray passes the quadric by or the root lies 5 cm or more from the plane. NaN for rays parallel to
+    the plane."""
+    c, n, t1 = surface[:3], surface[3:6], surface[6:9]
+    t2 = np.cross(n, t1)
+    q0, q1, q2, q3, q4, q5 = surface[9:]
+    rn, ra, rb = rays @ n, rays @ t1, rays @ t2
+    ca, cb, cn = c @ t1, c @ t2, c @ n
+    A = -(q3 * ra ** 2 + q4 * ra * rb + q5 * rb ** 2)
+    B = rn - q1 * ra - q2 * rb + 2 * q3 * ra * ca + q4 * (ra * cb + rb * ca) + 2 * q5 * rb * cb
+    C = -cn - (q0 - q1 * ca - q2 * cb + q3 * ca ** 2 + q4 * ca * cb + q5 * cb ** 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        plane = np.where(np.abs(rn) > 1e-9, cn / rn, np.nan)
+        disc = B * B - 4 * A * C
+        den = np.where(B >= 0, -B - np.sqrt(disc), -B + np.sqrt(disc))
+        lam = 2 * C / den
+        passed = ~(disc >= 0) | ~(np.abs(den) > 1e-12) | ~(np.abs(lam - plane) * np.linalg.norm(rays, axis=-1) < 0.05)
+    return np.where(passed, plane, lam)
+
+
 def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.ndarray, starts: np.ndarray,
                         initial: np.ndarray, half: int, radius_m: float, iterations: int = 15,
                         eps: float = 0.005, min_eigenvalue: float = 1e-3, symmetric: bool = False,
                         motion: np.ndarray | None = None, intrinsics: np.ndarray | None = None, gain: bool = False,
-                        planes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        surfaces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Refine ``initial`` (M, 2) positions in ``image`` of the windows around integer ``starts`` (M, 2) of
     ``template``. Returns (positions (M, 2), ok (M,)); not ok when fewer than 12 same-surface pixels, or
     when the smaller eigenvalue of the (per-pixel averaged) normal matrix is below ``min_eigenvalue``.
@@ -75,10 +97,11 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
     within 4 % with the symmetric one; at the fastest twist (14 deg/frame) 38 % and 24 % short, the rest being
     the window's average over the curved motion profile.
 
-    ``motion`` (4x4), ``intrinsics`` (fx, fy, cx, cy) and ``planes`` (M, 6: each window's surface, centroid and
-    unit normal): each window pixel, lifted onto its window's plane along its ray, is compared where the predicted
-    rigid motion takes it relative to the centre (a warped window: the twist's image motion varies across a
-    window, and a translating one read the image motion of the synthetic forearms 1.4 % short; warped, 0.1 %).
+    ``motion`` (4x4), ``intrinsics`` (fx, fy, cx, cy) and ``surfaces`` (M, 15: each window's quadric surface,
+    :mod:`twistcap.flow._surface_kernels`): each window pixel, lifted onto its window's surface along its ray, is
+    compared where the predicted rigid motion takes it relative to the centre (a warped window: the twist's image
+    motion varies across a window, and a translating one read the image motion of the synthetic forearms 1.4 %
+    short; warped, 0.1 %).
     ``gain``: the sampled window is compared under a gain varying linearly across it, and an offset (shading that
     changes as a surface turns through it)."""
     T = template.astype(np.float32)
@@ -102,13 +125,11 @@ def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.nd
         ox, oy = dx.astype(np.float64), dy.astype(np.float64)
         if motion is not None:
             fx, fy, cx0, cy0 = intrinsics
-            plane = planes[i]
+            surface = surfaces[i]
 
             def lifted(px: np.ndarray, py: np.ndarray) -> np.ndarray:
                 rays = np.stack([(px - cx0) / fx, (py - cy0) / fy, np.ones(np.shape(px))], axis=-1)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    depth = (plane[:3] @ plane[3:]) / (rays @ plane[3:])
-                return rays * depth[..., None] @ motion[:3, :3].T + motion[:3, 3]
+                return rays * surface_depth(surface, rays)[..., None] @ motion[:3, :3].T + motion[:3, 3]
 
             moved, centre = lifted(xs.astype(np.float64), ys.astype(np.float64)), lifted(np.float64(u), np.float64(v))
             with np.errstate(invalid="ignore", divide="ignore"):

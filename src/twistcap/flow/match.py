@@ -7,7 +7,7 @@ one-pixel hill climbing and a parabola through the distances of the four neighbo
 when it is not clearly better than the runner-up away from it (ratio test), when its distance is large, or
 when searching back from it in frame a does not return to the start (forward-backward check). Start and end
 3D points are where the viewing rays meet the planes fitted to the neighbourhoods, which averages the depth
-noise of some fifty points.
+noise of some fifty points; the planes are fitted with the noise along the rays, where a depth sensor has it.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from ..types import CameraModel, Flow3D
 from . import _coherence_kernels as CK
 from . import _hch_kernels as HK
 from . import _lk_kernels as LK
-from .hch import FlowFrame, plane_point, total_weight
+from . import _surface_kernels as SK
+from .hch import FlowFrame, total_weight
 from .lk import gradients
 
 
@@ -76,7 +77,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     ca = ff_a.cache
     valid = ca.ok[slots_a].copy()
     desc_a = np.ascontiguousarray(ca.store[slots_a])
-    start = plane_point(ca.planes[slots_a], ff_a.rays[pixels[:, 1], pixels[:, 0]].astype(np.float64))
+    start = _lift(ff_a, pixels, ff_a.rays[pixels[:, 1], pixels[:, 0]], hc)
     if predicted is None and motion is not None:
         predicted = start @ motion[:3, :3].T + motion[:3, 3]
     pred = start if predicted is None else np.asarray(predicted, dtype=np.float64)
@@ -109,7 +110,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
         lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config,
-                                        pred_uv if predicted is not None else None, camera, motion, ca.planes[slots_a])
+                                        pred_uv if predicted is not None else None, camera, motion)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -132,11 +133,8 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     sel = valid & np.isfinite(end_uv).all(axis=1)
     if sel.any():
         # End point: the plane of the neighbourhood at the nearest pixel, met by the sub-pixel viewing ray.
-        near = np.rint(end_uv[sel]).astype(np.int64)
-        planes = np.empty((len(near), 6))
-        _fit_planes(ff_b, near, hc, planes)
         x, y = normalized_coordinates(end_uv[sel, 0], end_uv[sel, 1], camera)
-        end[sel] = plane_point(planes, np.stack([x, y], axis=-1))
+        end[sel] = _lift(ff_b, np.rint(end_uv[sel]), np.stack([x, y], axis=-1), hc)
     start_sigma = end_sigma = np.full(M, np.nan)  # depth standard deviations: known on stereo frames
     if ff_a.stereo_q is not None and ff_b.stereo_q is not None:
         h, tol = config.stereo_lk_half_window_px, config.stereo_lk_depth_tol_m
@@ -148,11 +146,23 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv, start_sigma, end_sigma)
 
 
-def _fit_planes(ff: FlowFrame, pixels: np.ndarray, hch, out: np.ndarray) -> None:
-    """``out`` (N, 6): the local plane of ``ff``'s points around each of the (N, 2) int64 ``pixels``."""
-    # contiguous columns: a one-row column is contiguous anyway, and numba would compile a second variant
-    HK.fit_planes(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
-                  hch.radius_m, hch.min_points, out)
+def _fit_surfaces(ff: FlowFrame, pixels: np.ndarray, hch) -> np.ndarray:
+    """(N, 15): the local quadric surface (``_surface_kernels``) of ``ff``'s points around each (N, 2) pixel."""
+    out = np.empty((len(pixels), SK.SURFACE_SIZE))
+    pixels = np.asarray(pixels, dtype=np.int64)
+    SK.fit_surfaces(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
+                    hch.radius_m, hch.min_points, out)
+    return out
+
+
+def _lift(ff: FlowFrame, pixels: np.ndarray, rays: np.ndarray, hch) -> np.ndarray:
+    """(N, 3): where the viewing ``rays`` (N, 2, normalised) meet the plane of ``ff``'s points around each (N, 2)
+    whole pixel, fitted along the rays (``_surface_kernels.lift_on_rays``); NaN where it has too few points."""
+    pixels = np.asarray(pixels, dtype=np.int64)
+    out = np.empty((len(pixels), 3))
+    SK.lift_on_rays(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
+                    np.ascontiguousarray(rays, dtype=np.float64), hch.radius_m, hch.min_points, out)
+    return out
 
 
 def stereo_refined(ff: FlowFrame, uv: np.ndarray, points: np.ndarray, half: int, depth_tol_m: float
@@ -233,8 +243,8 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None,
-               start_planes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -264,10 +274,10 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
     m, k, warp = _window_warp(camera, motion, config)
-    planes_a = np.ascontiguousarray(start_planes[sel]) if start_planes is not None else np.full((len(sel), 6), np.nan)
+    surfaces_a = _fit_surfaces(ff_a, pixels[sel], config.hch) if warp else np.full((len(sel), SK.SURFACE_SIZE), np.nan)
     LK.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue,
-                refined, status, _symmetric(ff_a, config), m, k, planes_a, warp and start_planes is not None,
+                refined, status, _symmetric(ff_a, config), m, k, surfaces_a, warp,
                 config.lk_gain)
     p1 = np.where(status[:, None], refined, end_uv[sel])
     if config.lk_back_check == "masked" and pred_uv is not None:
@@ -319,13 +329,10 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     back = np.empty((len(ends), 2))
     ok = np.zeros(len(ends), dtype=np.bool_)
     m, k, use = warp
-    planes_b = np.full((len(ends), 6), np.nan)
-    if use:
-        a = anchor.astype(np.int64)
-        _fit_planes(ff_b, a, config.hch, planes_b)
+    surfaces_b = _fit_surfaces(ff_b, anchor, config.hch) if use else np.full((len(ends), SK.SURFACE_SIZE), np.nan)
     LK.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
-                planes_b, use, config.lk_gain)
+                surfaces_b, use, config.lk_gain)
     # The anchor is the end rounded: carry its sub-pixel remainder back over.
     return back + (ends - anchor), ok & inside & known
 

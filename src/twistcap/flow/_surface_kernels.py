@@ -1,0 +1,187 @@
+"""numba kernels of the local surface around a pixel of a point map: the quadric that Lucas-Kanade windows are
+warped on (``fit_surfaces``, ``ray_depth``), and the plane that lifts a flow's ends to 3D (``lift_on_rays``).
+
+A window's pixels are lifted onto this surface, moved by the predicted motion and projected again
+(:func:`twistcap.flow._lk_kernels.masked_lk`). A plane is not enough there: at a limb's flank the surface curves
+away within the window, and a plane puts the outer pixels where they would move faster than they do, which read
+the twist 2 % short on noise-free renders. Raw depths have the curvature but also each pixel's noise.
+
+A surface is 15 numbers: centroid (3), unit normal towards the camera (3), first in-plane axis t1 (3; the second is
+n x t1) and the height above the plane h(x, y) = q0 + q1 x + q2 y + q3 x^2 + q4 x y + q5 y^2 (6, metres), with
+x, y the in-plane coordinates from the centroid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .._numba import FASTMATH as _FAST
+from .._numba import solve_spd, symmetric_adjugate3
+from ._hch_kernels import _neighbours, _plane
+
+SURFACE_SIZE = 15
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _in_plane_axes(nx, ny, nz):
+    """Two unit axes completing the unit normal n to a right-handed frame (t1, t2, n)."""
+    # t1 = n x e_y, or n x e_x where n is close to e_y
+    if abs(ny) < 0.9:
+        ax, ay, az = -nz, 0.0, nx
+    else:
+        ax, ay, az = 0.0, nz, -ny
+    s = math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / s, ay / s, az / s
+    return ax, ay, az, ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def fit_surfaces(points, fx, us, vs, radius, min_points, out):
+    """``out`` (N, 15): the quadric surface (module docstring) of the neighbourhood within ``radius`` of each
+    integer pixel (us, vs); NaN where it has fewer than ``min_points`` points."""
+    H, W = points.shape[0], points.shape[1]
+    M = np.zeros((6, 6))
+    r = np.zeros(6)
+    q = np.zeros(6)
+    L = np.zeros((6, 6))
+    y6 = np.zeros(6)
+    for i in range(len(us)):
+        u, v = us[i], vs[i]
+        out[i, :] = np.nan
+        if u < 0 or u >= W or v < 0 or v >= H:
+            continue
+        buf, n = _neighbours(points, u, v, radius, fx)
+        if n < min_points or n == 0:
+            continue
+        mx, my, mz, cx, cy, cz, nv = _plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
+        nx, ny, nz = nv[0], nv[1], nv[2]
+        ax, ay, az, bx, by, bz = _in_plane_axes(nx, ny, nz)
+        # least squares of the heights h on (1, x, y, x^2, xy, y^2), x and y in radii: the moments of x^i y^j up to
+        # the fourth order fill the normal matrix
+        s00 = s10 = s01 = s20 = s11 = s02 = s30 = s21 = s12 = s03 = s40 = s31 = s22 = s13 = s04 = 0.0
+        h0 = h1 = h2 = h3 = h4 = h5 = 0.0
+        for k in range(n):
+            dx, dy, dz = buf[k, 0] - mx, buf[k, 1] - my, buf[k, 2] - mz
+            x = (dx * ax + dy * ay + dz * az) / radius
+            y = (dx * bx + dy * by + dz * bz) / radius
+            h = dx * nx + dy * ny + dz * nz
+            xx, xy, yy = x * x, x * y, y * y
+            s00 += 1.0
+            s10 += x
+            s01 += y
+            s20 += xx
+            s11 += xy
+            s02 += yy
+            s30 += xx * x
+            s21 += xx * y
+            s12 += x * yy
+            s03 += yy * y
+            s40 += xx * xx
+            s31 += xx * xy
+            s22 += xx * yy
+            s13 += xy * yy
+            s04 += yy * yy
+            h0 += h
+            h1 += h * x
+            h2 += h * y
+            h3 += h * xx
+            h4 += h * xy
+            h5 += h * yy
+        M[0, 0], M[0, 1], M[0, 2], M[0, 3], M[0, 4], M[0, 5] = s00, s10, s01, s20, s11, s02
+        M[1, 1], M[1, 2], M[1, 3], M[1, 4], M[1, 5] = s20, s11, s30, s21, s12
+        M[2, 2], M[2, 3], M[2, 4], M[2, 5] = s02, s21, s12, s03
+        M[3, 3], M[3, 4], M[3, 5] = s40, s31, s22
+        M[4, 4], M[4, 5] = s22, s13
+        M[5, 5] = s04
+        r[0], r[1], r[2], r[3], r[4], r[5] = h0, h1, h2, h3, h4, h5
+        for a in range(6):  # a small ridge: a neighbourhood cut to a strip leaves its curvature across unknown
+            M[a, a] += 1e-6 * n
+        solve_spd(M, r, 6, q, L, y6)
+        out[i, 0], out[i, 1], out[i, 2] = cx, cy, cz
+        out[i, 3], out[i, 4], out[i, 5] = nx, ny, nz
+        out[i, 6], out[i, 7], out[i, 8] = ax, ay, az
+        if max(abs(q[3]), 0.5 * abs(q[4]), abs(q[5])) > 0.5 * radius:
+            q[:] = 0.0  # curving within its own radius: an edge or a fold, not a smooth patch; the plane then
+        out[i, 9], out[i, 10], out[i, 11] = q[0], q[1] / radius, q[2] / radius
+        out[i, 12], out[i, 13], out[i, 14] = q[3] / radius ** 2, q[4] / radius ** 2, q[5] / radius ** 2
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def ray_depth(s, rx, ry):
+    """Depth (z) at which the viewing ray (rx, ry, 1) meets surface ``s`` (15,), NaN where it meets neither it
+    nor its plane: the height along the ray is a quadratic in the depth, solved for its root nearer the plane;
+    the plane's depth where the ray passes the quadric by."""
+    cx, cy, cz, nx, ny, nz = s[0], s[1], s[2], s[3], s[4], s[5]
+    ax, ay, az = s[6], s[7], s[8]
+    bx, by, bz = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+    rn = nx * rx + ny * ry + nz
+    if not abs(rn) > 1e-9:
+        return np.nan
+    ca, cb, cn = cx * ax + cy * ay + cz * az, cx * bx + cy * by + cz * bz, cx * nx + cy * ny + cz * nz
+    ra, rb = ax * rx + ay * ry + az, bx * rx + by * ry + bz
+    q0, q1, q2, q3, q4, q5 = s[9], s[10], s[11], s[12], s[13], s[14]
+    # at depth lam: x = lam ra - ca, y = lam rb - cb, h = lam rn - cn; h = q(x, y) is A lam^2 + B lam + C = 0
+    A = -(q3 * ra * ra + q4 * ra * rb + q5 * rb * rb)
+    B = rn - q1 * ra - q2 * rb + 2.0 * q3 * ra * ca + q4 * (ra * cb + rb * ca) + 2.0 * q5 * rb * cb
+    C = -cn - (q0 - q1 * ca - q2 * cb + q3 * ca * ca + q4 * ca * cb + q5 * cb * cb)
+    plane = cn / rn
+    disc = B * B - 4.0 * A * C
+    if not disc >= 0.0:
+        return plane
+    den = -B - math.sqrt(disc) if B >= 0.0 else -B + math.sqrt(disc)
+    if not abs(den) > 1e-12:
+        return plane
+    lam = 2.0 * C / den  # the root that tends to -C / B as the curvature vanishes
+    if not abs(lam - plane) * math.sqrt(rx * rx + ry * ry + 1.0) < 0.05:  # more than 5 cm from the plane
+        return plane
+    return lam
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def lift_on_rays(points, fx, us, vs, rays, radius, min_points, out):
+    """``out`` (N, 3): where each viewing ray ``rays`` (N, 2; normalised x, y) meets the plane fitted to the
+    neighbourhood of integer pixel (us, vs), the plane fitted with the depth noise where a depth sensor has it,
+    along the rays: 1/z is linear in the ray's (x, y) on a plane, so an ordinary least-squares fit of the
+    neighbours' 1/z on their rays' (x, y) has its errors in the fitted variable only (a principal-axes fit
+    treats them as errors across the plane, and tilts the plane as noise grows). NaN where the neighbourhood
+    has fewer than ``min_points`` points."""
+    H, W = points.shape[0], points.shape[1]
+    for i in range(len(us)):
+        u, v = us[i], vs[i]
+        out[i, 0] = out[i, 1] = out[i, 2] = np.nan
+        if u < 0 or u >= W or v < 0 or v >= H:
+            continue
+        buf, n = _neighbours(points, u, v, radius, fx)
+        if n < min_points or n == 0:
+            continue
+        px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
+        x0, y0, w0 = px / pz, py / pz, 1.0 / pz
+        sxx = sxy = syy = sx = sy = sw = sxw = syw = 0.0
+        for k in range(n):
+            qz = pz + buf[k, 2]
+            x = (px + buf[k, 0]) / qz - x0
+            y = (py + buf[k, 1]) / qz - y0
+            w = 1.0 / qz - w0
+            sx += x
+            sy += y
+            sw += w
+            sxx += x * x
+            sxy += x * y
+            syy += y * y
+            sxw += x * w
+            syw += y * w
+        # normal equations of w = a x + b y + c
+        c00, c01, c02, c11, c12, c22, det = symmetric_adjugate3(sxx, sxy, sx, syy, sy, float(n))
+        if not abs(det) > 0:
+            continue
+        a = (c00 * sxw + c01 * syw + c02 * sw) / det
+        b = (c01 * sxw + c11 * syw + c12 * sw) / det
+        c = (c02 * sxw + c12 * syw + c22 * sw) / det
+        inv = w0 + c + a * (rays[i, 0] - x0) + b * (rays[i, 1] - y0)
+        if not inv > 0:
+            continue
+        z = 1.0 / inv
+        out[i, 0], out[i, 1], out[i, 2] = rays[i, 0] * z, rays[i, 1] * z, z
