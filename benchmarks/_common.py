@@ -15,11 +15,12 @@ SHARED = Path(os.environ.get("TWISTCAP_SHARED_DATA", ROOT.parent / "shared" / "d
 
 
 def recording(name: str, **overrides) -> Path:
-    """A synthetic recording rendered once per distinct configuration (cached under bench_out/recordings)."""
+    """A synthetic recording rendered once per distinct configuration (cached under bench_out/recordings; a new
+    render of a name replaces the old one)."""
     from twistcap.synth.cache import cached_recording
 
     t0 = time.perf_counter()
-    path = cached_recording(OUT / "recordings", name, **overrides)
+    path = cached_recording(OUT / "recordings", name, one_per_name=True, **overrides)
     if time.perf_counter() - t0 > 1.0:
         print(f"  rendered {path.name} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return path

@@ -37,6 +37,9 @@ def test_the_render_cache_keeps_one_render_per_configuration(tmp_path):
     fresh = make_recording(tmp_path, "fresh", cached=False, frames=2, seed=7, **HALF_SIZE)
     np.testing.assert_array_equal(open_recording(a).read(1).points, open_recording(fresh).read(1).points)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([a.name, b.name, "fresh"])  # no scratch left
+    # a benchmark's name stands for one scene: its new render replaces the old one, and no other name's
+    c = cached_recording(tmp_path, "s", one_per_name=True, frames=2, seed=9, **HALF_SIZE)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([c.name, "fresh"])
 
 
 

@@ -12,7 +12,7 @@ from numba import njit
 
 from .._numba import FASTMATH as _FAST
 from .._numba import solve_spd, symmetric_adjugate3
-from ._surface_kernels import ray_depth
+from ._surface_kernels import depth_on_ray, ray_terms
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _clamp(v, lo, hi):
@@ -66,11 +66,11 @@ def _same_surface(points, y, x, px, py, pz, radius):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _predicted_px(surface, y, x, motion, k):
-    """Where the point seen at pixel (x, y) on ``surface`` (``_surface_kernels``, 15 numbers) projects after the
-    rigid ``motion`` (4x4): (u, v), NaN if unknown."""
+def _predicted_px(terms, y, x, motion, k):
+    """Where the point seen at pixel (x, y) on a window's surface (``terms``: ``_surface_kernels.ray_terms``)
+    projects after the rigid ``motion`` (4x4): (u, v), NaN if unknown."""
     rx, ry = (x - k[2]) / k[0], (y - k[3]) / k[1]
-    depth = ray_depth(surface, rx, ry)
+    depth = depth_on_ray(terms, rx, ry)
     if not depth > 0:
         return np.nan, np.nan
     px, py, pz = rx * depth, ry * depth, depth
@@ -119,8 +119,9 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
             continue
         px0, py0, pz0 = points_a[v, u, 0], points_a[v, u, 1], points_a[v, u, 2]
         cu = cv = 0.0
+        terms = ray_terms(surfaces[i])  # NaN when there is no warp
         if warp:
-            cu, cv = _predicted_px(surfaces[i], v, u, motion, intrinsics)
+            cu, cv = _predicted_px(terms, v, u, motion, intrinsics)
             if not (cu == cu and cv == cv):
                 continue
         n = 0
@@ -138,7 +139,7 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
                     continue  # its mirror image through the centre must be on the surface too
                 ox, oy = float(dxi), float(dyi)
                 if warp:
-                    wu, wv = _predicted_px(surfaces[i], y, x, motion, intrinsics)
+                    wu, wv = _predicted_px(terms, y, x, motion, intrinsics)
                     if not (wu == wu and wv == wv):
                         continue
                     ox, oy = wu - cu, wv - cv

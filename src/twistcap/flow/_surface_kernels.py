@@ -1,5 +1,5 @@
 """numba kernels of the local surface around a pixel of a point map: the quadric that Lucas-Kanade windows are
-warped on (``fit_surfaces``, ``ray_depth``), and the plane that lifts a flow's ends to 3D (``lift_on_rays``).
+warped on (``fit_surfaces``, ``ray_terms``, ``depth_on_ray``), and the plane that lifts a flow's ends to 3D (``lift_on_rays``).
 
 A window's pixels are lifted onto this surface, moved by the predicted motion and projected again
 (:func:`twistcap.flow._lk_kernels.masked_lk`). A plane is not enough there: at a limb's flank the surface curves
@@ -38,6 +38,37 @@ def _in_plane_axes(nx, ny, nz):
     return ax, ay, az, ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _ray_plane(buf, n, px, py, pz):
+    """The plane of the first n neighbours from ``_neighbours`` of the point (px, py, pz), fitted along the rays:
+    on a plane 1/z is linear in the ray's (x, y), and an ordinary least-squares fit of the neighbours' 1/z on
+    their rays' (x, y) has its errors in the fitted variable only, where a depth sensor has them (a principal-
+    axes fit takes them as across the plane, and tilts the plane as noise grows). Returns (a, b, g, ok):
+    1/z = a x + b y + g on the plane."""
+    x0, y0, w0 = px / pz, py / pz, 1.0 / pz
+    sxx = sxy = syy = sx = sy = sw = sxw = syw = 0.0
+    for k in range(n):  # about the centre's ray, for precision
+        qz = pz + buf[k, 2]
+        x = (px + buf[k, 0]) / qz - x0
+        y = (py + buf[k, 1]) / qz - y0
+        w = 1.0 / qz - w0
+        sx += x
+        sy += y
+        sw += w
+        sxx += x * x
+        sxy += x * y
+        syy += y * y
+        sxw += x * w
+        syw += y * w
+    c00, c01, c02, c11, c12, c22, det = symmetric_adjugate3(sxx, sxy, sx, syy, sy, float(n))
+    if not abs(det) > 0:
+        return 0.0, 0.0, 0.0, False
+    a = (c00 * sxw + c01 * syw + c02 * sw) / det
+    b = (c01 * sxw + c11 * syw + c12 * sw) / det
+    c = (c02 * sxw + c12 * syw + c22 * sw) / det
+    return a, b, w0 + c - a * x0 - b * y0, True
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def fit_surfaces(points, fx, us, vs, radius, min_points, out):
     """``out`` (N, 15): the quadric surface (module docstring) of the neighbourhood within ``radius`` of each
@@ -56,8 +87,13 @@ def fit_surfaces(points, fx, us, vs, radius, min_points, out):
         buf, n = _neighbours(points, u, v, radius, fx)
         if n < min_points or n == 0:
             continue
-        mx, my, mz, cx, cy, cz, nv = _plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
-        nx, ny, nz = nv[0], nv[1], nv[2]
+        px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
+        mx, my, mz, cx, cy, cz, _ = _plane(buf, n, px, py, pz)
+        a, b, g, fitted = _ray_plane(buf, n, px, py, pz)
+        norm = math.sqrt(a * a + b * b + g * g)
+        if not fitted or not norm > 0:
+            continue
+        nx, ny, nz = -a / norm, -b / norm, -g / norm  # a X + b Y + g Z = 1 on the plane: -(a, b, g) faces the camera
         ax, ay, az, bx, by, bz = _in_plane_axes(nx, ny, nz)
         # least squares of the heights h on (1, x, y, x^2, xy, y^2), x and y in radii: the moments of x^i y^j up to
         # the fourth order fill the normal matrix
@@ -110,44 +146,58 @@ def fit_surfaces(points, fx, us, vs, radius, min_points, out):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def ray_depth(s, rx, ry):
-    """Depth (z) at which the viewing ray (rx, ry, 1) meets surface ``s`` (15,), NaN where it meets neither it
-    nor its plane: the height along the ray is a quadratic in the depth, solved for its root nearer the plane;
-    the plane's depth where the ray passes the quadric by."""
+def ray_terms(s):
+    """Per-surface terms of :func:`depth_on_ray` for surface ``s`` (15,): along a viewing ray (rx, ry, 1) at
+    depth lam the height above the plane, less the quadric's, is A lam^2 + B lam + C with
+    A = -(q3 ra^2 + q4 ra rb + q5 rb^2), B = rn + beta_a ra + beta_b rb and C constant, where ra, rb, rn are the
+    ray's components along t1, t2 and n. Returns (t1, t2, n (9), beta_a, beta_b, C, q3, q4, q5, centroid depth,
+    c.n)."""
     cx, cy, cz, nx, ny, nz = s[0], s[1], s[2], s[3], s[4], s[5]
     ax, ay, az = s[6], s[7], s[8]
     bx, by, bz = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
-    rn = nx * rx + ny * ry + nz
-    if not abs(rn) > 1e-9:
-        return np.nan
     ca, cb, cn = cx * ax + cy * ay + cz * az, cx * bx + cy * by + cz * bz, cx * nx + cy * ny + cz * nz
-    ra, rb = ax * rx + ay * ry + az, bx * rx + by * ry + bz
     q0, q1, q2, q3, q4, q5 = s[9], s[10], s[11], s[12], s[13], s[14]
-    # at depth lam: x = lam ra - ca, y = lam rb - cb, h = lam rn - cn; h = q(x, y) is A lam^2 + B lam + C = 0
-    A = -(q3 * ra * ra + q4 * ra * rb + q5 * rb * rb)
-    B = rn - q1 * ra - q2 * rb + 2.0 * q3 * ra * ca + q4 * (ra * cb + rb * ca) + 2.0 * q5 * rb * cb
+    beta_a = 2.0 * q3 * ca + q4 * cb - q1
+    beta_b = q4 * ca + 2.0 * q5 * cb - q2
     C = -cn - (q0 - q1 * ca - q2 * cb + q3 * ca * ca + q4 * ca * cb + q5 * cb * cb)
-    plane = cn / rn
+    return (ax, ay, az, bx, by, bz, nx, ny, nz, beta_a, beta_b, C, q3, q4, q5, cz, cn)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def depth_on_ray(w, rx, ry):
+    """Depth (z) at which the viewing ray (rx, ry, 1) meets the surface of ``w`` = :func:`ray_terms`: the root of
+    the quadratic nearer the plane (it tends to -C / B as the curvature vanishes). Where the ray misses the
+    quadric, or the root lies 5 cm or more from the surface's centroid: the plane's depth (NaN for a ray along
+    the plane)."""
+    ra = w[0] * rx + w[1] * ry + w[2]
+    rb = w[3] * rx + w[4] * ry + w[5]
+    rn = w[6] * rx + w[7] * ry + w[8]
+    A = -(w[12] * ra * ra + w[13] * ra * rb + w[14] * rb * rb)
+    B = rn + w[9] * ra + w[10] * rb
+    C = w[11]
     disc = B * B - 4.0 * A * C
-    if not disc >= 0.0:
-        return plane
-    den = -B - math.sqrt(disc) if B >= 0.0 else -B + math.sqrt(disc)
-    if not abs(den) > 1e-12:
-        return plane
-    lam = 2.0 * C / den  # the root that tends to -C / B as the curvature vanishes
-    if not abs(lam - plane) * math.sqrt(rx * rx + ry * ry + 1.0) < 0.05:  # more than 5 cm from the plane
-        return plane
-    return lam
+    if disc >= 0.0:
+        den = -B - math.sqrt(disc) if B >= 0.0 else -B + math.sqrt(disc)
+        if abs(den) > 1e-12:
+            lam = 2.0 * C / den
+            if abs(lam - w[15]) < 0.05:
+                return lam
+    # the ray passes the quadric by: the plane's depth
+    return w[16] / rn if abs(rn) > 1e-9 else np.nan
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def ray_depth(s, rx, ry):
+    """:func:`depth_on_ray` for one surface ``s`` (15,) and ray (tests; the kernels take ``ray_terms`` once per
+    window)."""
+    return depth_on_ray(ray_terms(s), rx, ry)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def lift_on_rays(points, fx, us, vs, rays, radius, min_points, out):
-    """``out`` (N, 3): where each viewing ray ``rays`` (N, 2; normalised x, y) meets the plane fitted to the
-    neighbourhood of integer pixel (us, vs), the plane fitted with the depth noise where a depth sensor has it,
-    along the rays: 1/z is linear in the ray's (x, y) on a plane, so an ordinary least-squares fit of the
-    neighbours' 1/z on their rays' (x, y) has its errors in the fitted variable only (a principal-axes fit
-    treats them as errors across the plane, and tilts the plane as noise grows). NaN where the neighbourhood
-    has fewer than ``min_points`` points."""
+    """``out`` (N, 3): where each viewing ray ``rays`` (N, 2; normalised x, y) meets the plane fitted along the
+    rays (``_ray_plane``) to the neighbourhood of integer pixel (us, vs); NaN where the neighbourhood has fewer
+    than ``min_points`` points."""
     H, W = points.shape[0], points.shape[1]
     for i in range(len(us)):
         u, v = us[i], vs[i]
@@ -157,31 +207,9 @@ def lift_on_rays(points, fx, us, vs, rays, radius, min_points, out):
         buf, n = _neighbours(points, u, v, radius, fx)
         if n < min_points or n == 0:
             continue
-        px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
-        x0, y0, w0 = px / pz, py / pz, 1.0 / pz
-        sxx = sxy = syy = sx = sy = sw = sxw = syw = 0.0
-        for k in range(n):
-            qz = pz + buf[k, 2]
-            x = (px + buf[k, 0]) / qz - x0
-            y = (py + buf[k, 1]) / qz - y0
-            w = 1.0 / qz - w0
-            sx += x
-            sy += y
-            sw += w
-            sxx += x * x
-            sxy += x * y
-            syy += y * y
-            sxw += x * w
-            syw += y * w
-        # normal equations of w = a x + b y + c
-        c00, c01, c02, c11, c12, c22, det = symmetric_adjugate3(sxx, sxy, sx, syy, sy, float(n))
-        if not abs(det) > 0:
-            continue
-        a = (c00 * sxw + c01 * syw + c02 * sw) / det
-        b = (c01 * sxw + c11 * syw + c12 * sw) / det
-        c = (c02 * sxw + c12 * syw + c22 * sw) / det
-        inv = w0 + c + a * (rays[i, 0] - x0) + b * (rays[i, 1] - y0)
-        if not inv > 0:
+        a, b, g, fitted = _ray_plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
+        inv = a * rays[i, 0] + b * rays[i, 1] + g
+        if not (fitted and inv > 0):
             continue
         z = 1.0 / inv
         out[i, 0], out[i, 1], out[i, 2] = rays[i, 0] * z, rays[i, 1] * z, z

@@ -59,9 +59,9 @@ def _cubic_row(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def surface_depth(surface: np.ndarray, rays: np.ndarray) -> np.ndarray:
     """Depth at which rays (..., 3) with z = 1 meet a local quadric surface (15,) (``_surface_kernels``): along a
-    ray the height above the plane is a quadratic in the depth; its root nearer the plane, or the plane's depth
-    where the ray passes the quadric by or the root lies 5 cm or more from the plane. NaN for rays parallel to
-    the plane."""
+    ray the height above the plane, less the quadric's, is a quadratic in the depth; its root nearer the plane.
+    The plane's depth where the ray misses the quadric or the root lies 5 cm or more from the surface's centroid;
+    NaN for rays along the plane."""
     c, n, t1 = surface[:3], surface[3:6], surface[6:9]
     t2 = np.cross(n, t1)
     q0, q1, q2, q3, q4, q5 = surface[9:]
@@ -71,12 +71,12 @@ def surface_depth(surface: np.ndarray, rays: np.ndarray) -> np.ndarray:
     B = rn - q1 * ra - q2 * rb + 2 * q3 * ra * ca + q4 * (ra * cb + rb * ca) + 2 * q5 * rb * cb
     C = -cn - (q0 - q1 * ca - q2 * cb + q3 * ca ** 2 + q4 * ca * cb + q5 * cb ** 2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        plane = np.where(np.abs(rn) > 1e-9, cn / rn, np.nan)
         disc = B * B - 4 * A * C
         den = np.where(B >= 0, -B - np.sqrt(disc), -B + np.sqrt(disc))
         lam = 2 * C / den
-        passed = ~(disc >= 0) | ~(np.abs(den) > 1e-12) | ~(np.abs(lam - plane) * np.linalg.norm(rays, axis=-1) < 0.05)
-    return np.where(passed, plane, lam)
+        missed = ~(disc >= 0) | ~(np.abs(den) > 1e-12) | ~(np.abs(lam - c[2]) < 0.05)
+        plane = np.where(np.abs(rn) > 1e-9, cn / rn, np.nan)
+    return np.where(missed, plane, lam)
 
 
 def masked_lk_reference(template: np.ndarray, image: np.ndarray, points_a: np.ndarray, starts: np.ndarray,

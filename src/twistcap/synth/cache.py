@@ -11,6 +11,7 @@ import ast
 import hashlib
 import json
 import os
+import re
 import shutil
 import uuid
 from pathlib import Path
@@ -44,11 +45,13 @@ def _source_trees(package: Path) -> bytes:
     return _SOURCE_TREES[stamp]
 
 
-def cached_recording(cache: str | os.PathLike, name: str, **overrides) -> Path:
+def cached_recording(cache: str | os.PathLike, name: str, *, one_per_name: bool = False, **overrides) -> Path:
     """The recording ``load_synth_config(None, **overrides)`` renders, from ``cache`` when it holds it.
 
     Safe when several processes ask at once: each renders under a name of its own and the first to finish
-    publishes it with a rename.
+    publishes it with a rename. ``one_per_name``: where a name stands for one scene (the benchmarks'), a new
+    render replaces the ones of the same name under other keys, which a change of the renderer left behind
+    (a benchmark's renders are 20-100 MB each, and a cache that kept them all filled the disk).
     """
     from . import synthesize
     from .config import load_synth_config
@@ -62,4 +65,9 @@ def cached_recording(cache: str | os.PathLike, name: str, **overrides) -> Path:
         os.rename(scratch, path)
     except OSError:  # another process published it first
         shutil.rmtree(scratch, ignore_errors=True)
+    if one_per_name:
+        stale = re.compile(re.escape(name) + r"-[0-9a-f]{12}")
+        for old in Path(cache).iterdir():
+            if old != path and stale.fullmatch(old.name):
+                shutil.rmtree(old, ignore_errors=True)
     return path
