@@ -248,7 +248,11 @@ def test_the_warp_surface_follows_a_limb_curving_away_where_a_plane_does_not():
     radius = 0.012
     us = np.arange(size // 2, size // 2 + 20, 3)  # from facing the camera to about 60 deg round the flank
     px = np.stack([us, np.full(len(us), size // 2)], axis=1)
-    surfaces = _fit_surfaces(types.SimpleNamespace(points=points, fx=fx), px, HCHConfig(radius_m=radius, min_points=10))
+    rays = np.stack([(px[:, 0] - size / 2) / fx, (px[:, 1] - size / 2) / fx], axis=1)
+    surfaces, lifted = _fit_surfaces(types.SimpleNamespace(points=points, fx=fx), px,
+                                     HCHConfig(radius_m=radius, min_points=10), rays)
+    np.testing.assert_allclose(lifted[:, :2] / lifted[:, 2:], rays, atol=1e-12)  # on its ray, near the surface:
+    np.testing.assert_allclose(lifted[:, 2], points[px[:, 1], px[:, 0], 2], atol=1e-3)  # its plane's sagitta
     assert np.isfinite(surfaces).all()
     worst_quadric = worst_plane = 0.0
     for (u, v), s in zip(px, surfaces):
@@ -285,7 +289,7 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     gx, gy = gradients(T)
     out, ok = np.empty((len(px), 2)), np.zeros(len(px), bool)
     k = np.array([rec.camera.fx, rec.camera.fy, rec.camera.cx, rec.camera.cy])
-    surfaces = _fit_surfaces(ffa, px, config.hch)
+    surfaces = _fit_surfaces(ffa, px, config.hch, ffa.rays[px[:, 1], px[:, 0]])[0]
     plain = (np.eye(4), k, surfaces, False, False)
     LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out, ok, False, *plain)
     assert ok.sum() > 40

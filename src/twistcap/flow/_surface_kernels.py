@@ -20,7 +20,7 @@ from numba import njit
 
 from .._numba import FASTMATH as _FAST
 from .._numba import solve_spd, symmetric_adjugate3
-from ._hch_kernels import _neighbours, _plane
+from ._hch_kernels import _neighbours
 
 SURFACE_SIZE = 15
 
@@ -70,9 +70,10 @@ def _ray_plane(buf, n, px, py, pz):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def fit_surfaces(points, fx, us, vs, radius, min_points, out):
+def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
     """``out`` (N, 15): the quadric surface (module docstring) of the neighbourhood within ``radius`` of each
-    integer pixel (us, vs); NaN where it has fewer than ``min_points`` points."""
+    integer pixel (us, vs), and ``lifted`` (N, 3): where the viewing ray ``rays`` (N, 2; normalised x, y) meets its
+    plane (as :func:`lift_on_rays`); NaN where it has fewer than ``min_points`` points."""
     H, W = points.shape[0], points.shape[1]
     M = np.zeros((6, 6))
     r = np.zeros(6)
@@ -82,17 +83,27 @@ def fit_surfaces(points, fx, us, vs, radius, min_points, out):
     for i in range(len(us)):
         u, v = us[i], vs[i]
         out[i, :] = np.nan
+        lifted[i, 0] = lifted[i, 1] = lifted[i, 2] = np.nan
         if u < 0 or u >= W or v < 0 or v >= H:
             continue
         buf, n = _neighbours(points, u, v, radius, fx)
         if n < min_points or n == 0:
             continue
         px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
-        mx, my, mz, cx, cy, cz, _ = _plane(buf, n, px, py, pz)
         a, b, g, fitted = _ray_plane(buf, n, px, py, pz)
         norm = math.sqrt(a * a + b * b + g * g)
         if not fitted or not norm > 0:
             continue
+        inv = a * rays[i, 0] + b * rays[i, 1] + g
+        if inv > 0:
+            lifted[i, 0], lifted[i, 1], lifted[i, 2] = rays[i, 0] / inv, rays[i, 1] / inv, 1.0 / inv
+        mx = my = mz = 0.0
+        for k in range(n):
+            mx += buf[k, 0]
+            my += buf[k, 1]
+            mz += buf[k, 2]
+        mx, my, mz = mx / n, my / n, mz / n
+        cx, cy, cz = px + mx, py + my, pz + mz
         nx, ny, nz = -a / norm, -b / norm, -g / norm  # a X + b Y + g Z = 1 on the plane: -(a, b, g) faces the camera
         ax, ay, az, bx, by, bz = _in_plane_axes(nx, ny, nz)
         # least squares of the heights h on (1, x, y, x^2, xy, y^2), x and y in radii: the moments of x^i y^j up to

@@ -77,7 +77,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     ca = ff_a.cache
     valid = ca.ok[slots_a].copy()
     desc_a = np.ascontiguousarray(ca.store[slots_a])
-    start = _lift(ff_a, pixels, ff_a.rays[pixels[:, 1], pixels[:, 0]], hc)
+    surfaces_a, start = _fit_surfaces(ff_a, pixels, hc, ff_a.rays[pixels[:, 1], pixels[:, 0]])
     if predicted is None and motion is not None:
         predicted = start @ motion[:3, :3].T + motion[:3, 3]
     pred = start if predicted is None else np.asarray(predicted, dtype=np.float64)
@@ -110,7 +110,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
         lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config,
-                                        pred_uv if predicted is not None else None, camera, motion)
+                                        pred_uv if predicted is not None else None, camera, motion, surfaces_a)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -146,13 +146,14 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv, start_sigma, end_sigma)
 
 
-def _fit_surfaces(ff: FlowFrame, pixels: np.ndarray, hch) -> np.ndarray:
-    """(N, 15): the local quadric surface (``_surface_kernels``) of ``ff``'s points around each (N, 2) pixel."""
-    out = np.empty((len(pixels), SK.SURFACE_SIZE))
+def _fit_surfaces(ff: FlowFrame, pixels: np.ndarray, hch, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The local quadric surface (``_surface_kernels``) of ``ff``'s points around each (N, 2) whole pixel, (N, 15),
+    and where the viewing ``rays`` (N, 2, normalised) meet its plane, (N, 3): one neighbourhood gather for both."""
     pixels = np.asarray(pixels, dtype=np.int64)
+    surfaces, lifted = np.empty((len(pixels), SK.SURFACE_SIZE)), np.empty((len(pixels), 3))
     SK.fit_surfaces(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
-                    hch.radius_m, hch.min_points, out)
-    return out
+                    np.ascontiguousarray(rays, dtype=np.float64), hch.radius_m, hch.min_points, surfaces, lifted)
+    return surfaces, lifted
 
 
 def _lift(ff: FlowFrame, pixels: np.ndarray, rays: np.ndarray, hch) -> np.ndarray:
@@ -243,8 +244,8 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None,
+               start_surfaces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -274,7 +275,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
     m, k, warp = _window_warp(camera, motion, config)
-    surfaces_a = _fit_surfaces(ff_a, pixels[sel], config.hch) if warp else np.full((len(sel), SK.SURFACE_SIZE), np.nan)
+    surfaces_a = np.ascontiguousarray(start_surfaces[sel]) if warp else np.full((len(sel), SK.SURFACE_SIZE), np.nan)
     LK.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue,
                 refined, status, _symmetric(ff_a, config), m, k, surfaces_a, warp,
@@ -329,7 +330,9 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     back = np.empty((len(ends), 2))
     ok = np.zeros(len(ends), dtype=np.bool_)
     m, k, use = warp
-    surfaces_b = _fit_surfaces(ff_b, anchor, config.hch) if use else np.full((len(ends), SK.SURFACE_SIZE), np.nan)
+    a = anchor.astype(np.int64)
+    surfaces_b = _fit_surfaces(ff_b, a, config.hch, ff_b.rays[a[:, 1], a[:, 0]])[0] if use else \
+        np.full((len(ends), SK.SURFACE_SIZE), np.nan)
     LK.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
                 surfaces_b, use, config.lk_gain)
