@@ -1,6 +1,5 @@
 """numba kernels of the local surface around a pixel of a point map: the quadric that Lucas-Kanade windows are
-warped on (``fit_surfaces``, ``ray_terms``, ``depth_on_ray``), and the depth that lifts a flow's ends to 3D
-(``lift_on_rays``, and ``fit_surfaces`` for the starts).
+warped on (``fit_surfaces``, ``ray_terms``, ``depth_on_ray``), and the plane that lifts a flow's ends to 3D (``lift_on_rays``).
 
 A window's pixels are lifted onto this surface, moved by the predicted motion and projected again
 (:func:`twistcap.flow._lk_kernels.masked_lk`). A plane is not enough there: at a limb's flank the surface curves
@@ -70,45 +69,17 @@ def _ray_plane(buf, n, px, py, pz):
     return a, b, w0 + c - a * x0 - b * y0, True
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _ray_quadratic_depth(buf, n, px, py, pz, x0, y0, radius, M, r, q, L, y6, f):
-    """Depth at which the ray (x0, y0, 1) meets the surface of the first n neighbours from ``_neighbours`` of the
-    point (px, py, pz), fitted along the rays: 1/z as a quadratic of the rays' (x, y) about the query ray, by
-    ordinary least squares (the errors in the fitted variable, where a depth sensor has them). A plane's fit
-    (1/z linear) reads a convex limb's depth far where the neighbourhood is whole and near where it is cut
-    towards the limb's side, and that pattern read the twist long (docs/history.md, 2026-12-17). NaN where it
-    does not fit."""
-    scale = radius / pz  # the offsets in neighbourhood radii, for the conditioning
-    M[:, :] = 0.0
-    r[:] = 0.0
-    for k in range(n):
-        qz = pz + buf[k, 2]
-        x = ((px + buf[k, 0]) / qz - x0) / scale
-        y = ((py + buf[k, 1]) / qz - y0) / scale
-        w = 1.0 / qz
-        f[0], f[1], f[2], f[3], f[4], f[5] = 1.0, x, y, x * x, x * y, y * y
-        for a in range(6):
-            r[a] += f[a] * w
-            for b in range(a, 6):
-                M[a, b] += f[a] * f[b]
-    for a in range(3, 6):  # a small ridge: a neighbourhood cut to a strip leaves its curvature across unknown
-        M[a, a] += 1e-6 * n
-    solve_spd(M, r, 6, q, L, y6)
-    return 1.0 / q[0] if q[0] > 0 else np.nan
-
-
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
     """``out`` (N, 15): the quadric surface (module docstring) of the neighbourhood within ``radius`` of each
-    integer pixel (us, vs), and ``lifted`` (N, 3): where the viewing ray ``rays`` (N, 2; normalised x, y) meets the
-    neighbourhood (as :func:`lift_on_rays`); NaN where it has fewer than ``min_points`` points."""
+    integer pixel (us, vs), and ``lifted`` (N, 3): where the viewing ray ``rays`` (N, 2; normalised x, y) meets its
+    plane (as :func:`lift_on_rays`); NaN where it has fewer than ``min_points`` points."""
     H, W = points.shape[0], points.shape[1]
     M = np.zeros((6, 6))
     r = np.zeros(6)
     q = np.zeros(6)
     L = np.zeros((6, 6))
     y6 = np.zeros(6)
-    f = np.zeros(6)
     for i in range(len(us)):
         u, v = us[i], vs[i]
         out[i, :] = np.nan
@@ -123,8 +94,9 @@ def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
         norm = math.sqrt(a * a + b * b + g * g)
         if not fitted or not norm > 0:
             continue
-        z = _ray_quadratic_depth(buf, n, px, py, pz, rays[i, 0], rays[i, 1], radius, M, r, q, L, y6, f)
-        lifted[i, 0], lifted[i, 1], lifted[i, 2] = rays[i, 0] * z, rays[i, 1] * z, z
+        inv = a * rays[i, 0] + b * rays[i, 1] + g
+        if inv > 0:
+            lifted[i, 0], lifted[i, 1], lifted[i, 2] = rays[i, 0] / inv, rays[i, 1] / inv, 1.0 / inv
         mx = my = mz = 0.0
         for k in range(n):
             mx += buf[k, 0]
@@ -234,16 +206,10 @@ def ray_depth(s, rx, ry):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def lift_on_rays(points, fx, us, vs, rays, radius, min_points, out):
-    """``out`` (N, 3): where each viewing ray ``rays`` (N, 2; normalised x, y) meets the neighbourhood of integer
-    pixel (us, vs), fitted along the rays (``_ray_quadratic_depth``); NaN where the neighbourhood has fewer than
-    ``min_points`` points."""
+    """``out`` (N, 3): where each viewing ray ``rays`` (N, 2; normalised x, y) meets the plane fitted along the
+    rays (``_ray_plane``) to the neighbourhood of integer pixel (us, vs); NaN where the neighbourhood has fewer
+    than ``min_points`` points."""
     H, W = points.shape[0], points.shape[1]
-    M = np.zeros((6, 6))
-    r = np.zeros(6)
-    q = np.zeros(6)
-    L = np.zeros((6, 6))
-    y6 = np.zeros(6)
-    f = np.zeros(6)
     for i in range(len(us)):
         u, v = us[i], vs[i]
         out[i, 0] = out[i, 1] = out[i, 2] = np.nan
@@ -252,6 +218,9 @@ def lift_on_rays(points, fx, us, vs, rays, radius, min_points, out):
         buf, n = _neighbours(points, u, v, radius, fx)
         if n < min_points or n == 0:
             continue
-        z = _ray_quadratic_depth(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2], rays[i, 0], rays[i, 1],
-                                 radius, M, r, q, L, y6, f)
+        a, b, g, fitted = _ray_plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
+        inv = a * rays[i, 0] + b * rays[i, 1] + g
+        if not (fitted and inv > 0):
+            continue
+        z = 1.0 / inv
         out[i, 0], out[i, 1], out[i, 2] = rays[i, 0] * z, rays[i, 1] * z, z
