@@ -79,21 +79,27 @@ def _check_frames_equal_the_recordings(path):
     assert _gone(started)
 
 
-def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(half_size, tmp_path):
+# a damaged frame within the decoder's first slots, read after a wait: the decoder has sent the frames before
+# it and the error, and has exited, before the consumer hands back its first slot
+@pytest.mark.parametrize("damaged, wait_s", [(5, 0.0), (2, 1.0)])
+def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(half_size, tmp_path, damaged, wait_s):
     path = shutil.copytree(half_size, tmp_path / "rec")
-    (path / "color" / "000005.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 20)
-    where_it_can_fork(_check_a_damaged_frame, path)
+    (path / "color" / f"{damaged:06d}.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 20)
+    where_it_can_fork(_check_a_damaged_frame, path, damaged, wait_s)
 
 
-def _check_a_damaged_frame(path):
+def _check_a_damaged_frame(path, damaged, wait_s):
+    import time
+
     rec = open_recording(path)
     decoder = ProcessDecoder(rec, range(len(rec)))
     started = _started(decoder)
+    time.sleep(wait_s)
     seen = []
-    with pytest.raises(InputError, match=r"color/000005.png"):
+    with pytest.raises(InputError, match=f"color/{damaged:06d}.png"):
         for frame in decoder:
             seen.append(frame.index)
-    assert seen == [0, 1, 2, 3, 4]
+    assert seen == list(range(damaged))
     assert _gone(started)
 
 

@@ -143,7 +143,9 @@ class ProcessDecoder:
                 try:
                     self.conns[i].send("release")  # the slot may be written again
                 except OSError:
-                    raise self._stopped(i, position) from None
+                    # the worker has gone; a message it sent first (its next frame, or the error that stopped
+                    # it) is still in the pipe, and the next ``recv`` raises either that or its exit
+                    pass
                 if self.book is not None:
                     self.book(decode_s)
                 yield frame
