@@ -4,6 +4,7 @@ one library function. Any :class:`TwistcapError` becomes one line on stderr and 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import warnings
@@ -508,8 +509,14 @@ def _showwarning(message, category, filename, lineno, file=None, line=None) -> N
     sys.stderr.write(f"twistcap: warning: {message}\n")
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    """The parser, built once per process (parsing does not change it; building it takes ~10 ms)."""
+    return build_parser()
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = _parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
