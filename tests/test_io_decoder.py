@@ -6,6 +6,7 @@ from __future__ import annotations
 import multiprocessing
 import shutil
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -89,8 +90,6 @@ def test_a_damaged_frame_is_raised_at_that_frame_and_leaves_nothing_behind(half_
 
 
 def _check_a_damaged_frame(path, damaged, wait_s):
-    import time
-
     rec = open_recording(path)
     decoder = ProcessDecoder(rec, range(len(rec)))
     started = _started(decoder)

@@ -47,8 +47,8 @@ def user_cache() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "twistcap"
 
 
-KERNEL_MODULES = ("flow/_hch_kernels.py", "flow/_lk_kernels.py", "flow/_surface_kernels.py", "flow/_coherence_kernels.py",
-                  "markers/_kernels.py", "twist/_kernels.py")
+KERNEL_MODULES = ("flow/_hch_kernels.py", "flow/_lk_kernels.py", "flow/_surface_kernels.py",
+                  "flow/_coherence_kernels.py", "markers/_kernels.py", "twist/_kernels.py")
 
 
 def kernels_cached() -> bool:

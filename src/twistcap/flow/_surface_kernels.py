@@ -1,5 +1,6 @@
 """numba kernels of the local surface around a pixel of a point map: the quadric that Lucas-Kanade windows are
-warped on (``fit_surfaces``, ``ray_terms``, ``depth_on_ray``), and the plane that lifts a flow's ends to 3D (``lift_on_rays``).
+warped on (``fit_surfaces``, ``ray_terms``, ``depth_on_ray``), and the plane that lifts a flow's ends to 3D
+(``lift_on_rays``).
 
 A window's pixels are lifted onto this surface, moved by the predicted motion and projected again
 (:func:`twistcap.flow._lk_kernels.masked_lk`). A plane is not enough there: at a limb's flank the surface curves
