@@ -3,7 +3,7 @@
 import cv2
 import numpy as np
 
-from twistcap.markers.hsv import adapt_center, mean_hsv, range_bounds, range_center, threshold
+from twistcap.markers.hsv import adapt_center, adapted_bounds, mean_hsv, range_bounds, range_center, threshold
 
 
 def test_red_range_wraps():
@@ -29,6 +29,18 @@ def test_adaptation_follows_lighting_but_is_bounded():
     assert c[2] == initial[2] - 70.0  # followed down to the bound, no further
     c = adapt_center(initial, np.array([100.0, 187.5, 157.5]), initial, 1.0, shift)
     assert c[0] == 33.0  # hue may not walk onto another colour
+
+
+def test_adapted_bounds_widen_saturation_and_value_but_never_narrow_them():
+    initial, half = range_center((17, 130, 60), (37, 255, 255))
+    low0, high0, _ = range_bounds(initial, half)
+    brighter = initial + np.array([4.0, 40.0, 60.0])  # re-centred on a bright, saturated blob
+    low, high, _ = adapted_bounds(brighter, half, initial)
+    assert list(low[1:]) == list(low0[1:]) and list(high[1:]) == [255, 255]  # its darker side still inside
+    assert (low[0], high[0]) == (21, 41)  # hue follows
+    darker = initial - np.array([0.0, 40.0, 60.0])
+    low, high, _ = adapted_bounds(darker, half, initial)
+    assert list(low[1:]) == [90, 0] and list(high[1:]) == [255, 255]  # widened down, the top kept
 
 
 def test_threshold_matches_opencv_inrange_without_wrap(rng):

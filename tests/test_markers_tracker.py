@@ -125,6 +125,25 @@ def test_adaptive_thresholds_follow_lighting_change(marker_recording):
     assert detected[0.0][dark][visible].mean() < 0.5
 
 
+def test_a_shaded_marker_is_centred_on_its_whole_disc(tmp_path):
+    """Under a directional light with 30 % ambient a marker's pixels run from V 255 on its lit side to a third of
+    that on its shaded side. Ranges re-centred on the blob's mean cut one side off (the top of V, here the lit
+    side): the right wrist's blob centroid sat up to 1.4 px off its centre, 2 mm across the ray at 1.4 m. The
+    adapted ranges keep the configured saturation and value inside them."""
+    from tests.conftest import make_recording
+    from twistcap.calib.camera import project
+
+    path = make_recording(tmp_path, "shaded", frames=30, **{"lighting.ambient": 0.3})
+    rec, truth = open_recording(path), SynthTruth(path)
+    tracker = MarkerTracker(load_session_config(path / "markers.toml"), rec.camera)
+    for frame in rec:
+        for o in tracker.update(frame):
+            j = truth.marker_names.index(o.name)
+            if truth.marker_n_px[frame.index, j] >= 15:  # whole in view
+                centre = project(truth.marker_centres[frame.index, j][None], rec.camera)[0]
+                assert np.linalg.norm(o.pixel - centre) < 0.4, (o.name, frame.index)  # measured: 0.27 at most
+
+
 def test_shared_colours_without_hints_need_matching_blob_count(crossing_recording, tmp_path):
     data = load_toml(crossing_recording / "markers.toml")
     for marker in data["marker"]:

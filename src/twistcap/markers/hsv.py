@@ -33,6 +33,18 @@ def range_bounds(center: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.n
     return low, high, h_lo > h_hi
 
 
+def adapted_bounds(center: np.ndarray, half: np.ndarray, initial: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """:func:`range_bounds` of the adapted range ``center`` +- ``half``, its saturation and value never narrower
+    than those of the configured range (centred on ``initial``): a lit sphere's pixels span a wide range of
+    brightness, and a range re-centred on their mean cut off its brightest or darkest side and moved the blob's
+    centroid. Hue, the marker's identity, moves with the light."""
+    low, high, wraps = range_bounds(center, half)
+    low0, high0, _ = range_bounds(initial, half)
+    low[1:] = np.minimum(low[1:], low0[1:])
+    high[1:] = np.maximum(high[1:], high0[1:])
+    return low, high, wraps
+
+
 def threshold(hsv: np.ndarray, low: np.ndarray, high: np.ndarray, wraps: bool) -> np.ndarray:
     """(H, W) uint8 mask (255 inside the range)."""
     if not wraps:

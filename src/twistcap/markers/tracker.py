@@ -23,7 +23,7 @@ from ..types import CameraModel, Frame, MarkerObservation
 from ._kernels import blob_position, component_pixels, mean_hsv_at
 from .centroid import depth_on_ray
 from .smoothing import DepthFilter
-from .hsv import adapt_center, range_bounds, range_center, threshold
+from .hsv import adapt_center, adapted_bounds, range_center, threshold
 
 _NAN3 = np.full(3, np.nan)
 _NAN2 = np.full(2, np.nan)
@@ -50,7 +50,7 @@ class _State:
     window: tuple = ()  # (u0, u1, v0, v1) searched in the current frame, set once per frame
 
     def refresh_bounds(self) -> None:
-        self.bounds = range_bounds(self.center, self.half)
+        self.bounds = adapted_bounds(self.center, self.half, self.center0)
 
     def predicted(self) -> np.ndarray | None:
         if self.uv is None:
