@@ -100,3 +100,42 @@ def test_component_pixels_and_mean_hsv_kernels_match_numpy(rng):
     a = mean_hsv_at(hsv, rows, cols, 100, 50, 5.0)
     b = mean_hsv(hsv[rows - 50, cols - 100], 5.0)
     np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def _disc_scene(centre_uv, radius_px, occluder_u=None, shape=(60, 80), nan_band=2):
+    """A point map (H, W, 3; only z matters) with a marker disc at depth 1.5 m before a wall at 1.6 m and,
+    optionally, an occluder at 1.4 m over the columns left of ``occluder_u`` whose edge has no depth (a real
+    sensor's silhouette); and the marker's visible pixels (rows, cols)."""
+    H, W = shape
+    v, u = np.mgrid[0:H, 0:W]
+    points = np.zeros((H, W, 3))
+    points[..., 2] = 1.6
+    on_disc = (u - centre_uv[0]) ** 2 + (v - centre_uv[1]) ** 2 <= radius_px ** 2
+    points[on_disc, 2] = 1.5
+    visible = on_disc.copy()
+    if occluder_u is not None:
+        points[u < occluder_u, 2] = 1.4
+        visible &= u >= occluder_u
+        points[(u >= occluder_u - nan_band) & (u < occluder_u + nan_band), 2] = np.nan
+    rows, cols = np.nonzero(visible)
+    return points, rows, cols
+
+
+def test_a_partly_hidden_marker_is_centred_on_its_outline_not_on_its_pixels():
+    from twistcap.markers.centroid import hidden_disc_centre
+
+    centre = np.array([40.3, 30.6])
+    points, rows, cols = _disc_scene(centre, 9.0, occluder_u=37)  # a fifth of the disc hidden
+    found = hidden_disc_centre(rows, cols, points, 9.0, 1.5, 0.02)
+    assert np.hypot(cols.mean() - centre[0], rows.mean() - centre[1]) > 1.5  # what the centroid says
+    assert found is not None and np.hypot(found[0] - centre[0], found[1] - centre[1]) < 0.3
+    # cut by the image border instead: the same
+    points, rows, cols = _disc_scene(np.array([4.4, 30.6]), 9.0)
+    rows, cols = rows[cols >= 0], cols[cols >= 0]
+    found = hidden_disc_centre(rows, cols, points, 9.0, 1.5, 0.02)
+    assert found is not None and np.hypot(found[0] - 4.4, found[1] - 30.6) < 0.3
+    # whole: the centroid stands; nearly all hidden: no centre to be had
+    points, rows, cols = _disc_scene(centre, 9.0)
+    assert hidden_disc_centre(rows, cols, points, 9.0, 1.5, 0.02) is None
+    points, rows, cols = _disc_scene(centre, 9.0, occluder_u=49)
+    assert hidden_disc_centre(rows, cols, points, 9.0, 1.5, 0.02) is None

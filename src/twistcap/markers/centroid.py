@@ -12,6 +12,7 @@ centroid moved back by 2R/3 along its viewing ray.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -122,3 +123,71 @@ def depth_on_ray(points: np.ndarray, ray: np.ndarray, radius: float, initial: fl
         if abs(step) < 1e-7:
             break
     return t
+
+
+_NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
+_REACH = 3  # pixels looked across beside a blob's edge for a depth
+
+
+def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, radius_px: float, depth_m: float,
+                       margin_m: float) -> tuple[float, float] | None:
+    """Image centre (u, v) of a partly hidden marker from the part of its outline that shows; None when the blob
+    (pixel ``rows``, ``cols``) is not partly hidden, or too little of its outline shows.
+
+    A sphere's image is a disc of radius ``radius_px`` about the projection of its centre, and the centroid of the
+    pixels that show is off that centre by up to a radius when something in front hides part of it (a walk's
+    elbow behind the torso: 2-3 px, 4-8 mm). The blob's boundary pixels are of two kinds: on the outline, where
+    the pixel beside it outside the blob lies behind the marker (``depth_m``, its centre's depth, less
+    ``margin_m``), and on the occluder's edge, where it lies in front, or at the image border; a circle of the
+    known radius is fitted to the outline pixels (Gauss-Newton), and outline pixels well inside the circle (an
+    occluder without valid depth) are dropped in turn. A blob with no occluder edge and clear of the border is
+    whole, and its centroid is the better centre (pixel counts average out the edge's quantisation)."""
+    points = np.asarray(points)
+    H, W = points.shape[:2]
+    pad = _REACH + 1
+    r0, c0 = int(rows.min()) - pad, int(cols.min()) - pad
+    mask = np.zeros((int(rows.max()) - r0 + pad + 1, int(cols.max()) - c0 + pad + 1), np.uint8)
+    mask[rows - r0, cols - c0] = 1
+    edge = mask & (1 - cv2.erode(mask, np.ones((3, 3), np.uint8), borderValue=0))
+    ey, ex = np.nonzero(edge)
+    gy, gx = ey + r0, ex + c0
+    on_border = (gy <= 0) | (gx <= 0) | (gy >= H - 1) | (gx >= W - 1)
+    in_front = np.zeros(len(gy), bool)
+    behind = np.zeros(len(gy), bool)
+    for dy, dx in _NEIGHBOURS:
+        # the first pixel with a depth outside the blob in this direction (silhouettes often have none)
+        todo = np.ones(len(gy), bool)
+        for k in range(1, _REACH + 1):
+            outside = mask[ey + k * dy, ex + k * dx] == 0
+            z = points[np.clip(gy + k * dy, 0, H - 1), np.clip(gx + k * dx, 0, W - 1), 2]
+            seen = todo & outside & (z == z)
+            in_front |= seen & (z < depth_m - margin_m)
+            behind |= seen & (z >= depth_m - margin_m)
+            todo &= ~seen & outside
+    if in_front.sum() < 2 and not on_border.any():
+        return None  # whole
+    outline = behind & ~in_front & ~on_border
+    x, y = gx[outline].astype(np.float64), gy[outline].astype(np.float64)
+    if len(x) < 8:
+        return None
+    r = radius_px - 0.5  # boundary pixels' centres lie half a pixel inside the outline
+    centre = np.array([cols.mean(), rows.mean()], dtype=np.float64)
+    use = np.ones(len(x), bool)
+    for _ in range(6):
+        for _ in range(5):
+            dx, dy = x[use] - centre[0], y[use] - centre[1]
+            dist = np.maximum(np.hypot(dx, dy), 1e-9)
+            J = np.stack([dx / dist, dy / dist], axis=1)  # d(dist)/d(-centre)
+            step, *_ = np.linalg.lstsq(J, dist - r, rcond=None)
+            centre += step
+            if float(step @ step) < 1e-8:
+                break
+        keep = np.hypot(x - centre[0], y - centre[1]) > r - 1.0
+        if keep.sum() < 8 or np.array_equal(keep, use):
+            break
+        use = keep
+    # an arc too short to fix a circle (a marker all but hidden): its centre is a guess
+    sectors = np.unique((np.arctan2(y[use] - centre[1], x[use] - centre[0]) // (np.pi / 6)).astype(int))
+    if len(sectors) < 4 or np.hypot(centre[0] - cols.mean(), centre[1] - rows.mean()) > radius_px:
+        return None
+    return float(centre[0]), float(centre[1])

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -21,11 +21,12 @@ from ..config import MarkerSpec, SessionConfig
 from ..errors import InputError, TwistcapWarning
 from ..types import CameraModel, Frame, MarkerObservation
 from ._kernels import blob_position, component_pixels, mean_hsv_at
-from .centroid import depth_on_ray
+from .centroid import depth_on_ray, hidden_disc_centre
 from .smoothing import DepthFilter
 from .hsv import adapt_center, adapted_bounds, range_center, threshold
 
 _NAN3 = np.full(3, np.nan)
+_SLIVER = 0.15  # of a marker's disc: less showing, and no centre from its outline, and it counts as lost
 _NAN2 = np.full(2, np.nan)
 
 
@@ -68,6 +69,7 @@ class _Blob:
     hsv: np.ndarray  # HSV of the window the blob was found in
     u0: int  # window origin
     v0: int
+    centred: bool = False  # (u, v) is the marker's image centre (Tracker._centred), not only the pixels' centroid
 
     def subset(self, keep: np.ndarray) -> "_Blob":
         rows, cols = self.rows[keep], self.cols[keep]
@@ -304,9 +306,13 @@ class MarkerTracker:
                     position = self._triangulate(frame, s, b)
                 if position is None:
                     position = blob_position(points, b.rows, b.cols, radius, self.tc.depth_outlier_m, 3)
-                    if radius > 0 and position[2] == position[2] and self._whole(b, position, radius):
-                        position = self._on_centroid_ray(points, b, position, radius)
-                if s.pos is not None and s.lost == 0 and position[2] == position[2]:
+                    if radius > 0 and position[2] == position[2]:
+                        b = self._centred(points, b, position, radius)
+                        if b.centred:
+                            position = self._on_centroid_ray(points, b, position, radius)
+                        elif b.area < _SLIVER * math.pi * (self.camera.fx * radius / float(position[2])) ** 2:
+                            position = None  # a sliver of a marker, its centre unknown: lost, not guessed
+                if position is not None and s.pos is not None and s.lost == 0 and position[2] == position[2]:
                     if abs(position[2] - (s.pos[2] + s.vel3[2] * s.steps)) > self.tc.depth_gate_m:
                         position = None  # same colour, wrong depth: not this marker
             if b is None or position is None or position[2] != position[2]:
@@ -333,6 +339,17 @@ class MarkerTracker:
         if b.cols.min() <= 0 or b.rows.min() <= 0 or b.cols.max() >= W - 1 or b.rows.max() >= H - 1:
             return False
         return b.area >= 0.8 * math.pi * r_px * r_px
+
+    def _centred(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> _Blob:
+        """The blob with its (u, v) on the marker's image centre where that is known: the centroid of a whole blob,
+        or for a partly hidden one the centre of the disc that its outline's visible part draws
+        (:func:`hidden_disc_centre`). ``centred`` False where neither holds (a free sphere fit then)."""
+        r_px = self.camera.fx * radius / float(position[2])
+        if b.area < 0.97 * math.pi * r_px * r_px or not self._whole(b, position, radius):
+            centre = hidden_disc_centre(b.rows, b.cols, points, r_px, float(position[2]), radius)
+            if centre is not None:
+                return replace(b, u=centre[0], v=centre[1], centred=True)
+        return replace(b, centred=self._whole(b, position, radius))
 
     def _on_centroid_ray(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> np.ndarray:
         """The marker's centre on the ray through its blob's image centroid (:func:`depth_on_ray`)."""
