@@ -127,6 +127,7 @@ def depth_on_ray(points: np.ndarray, ray: np.ndarray, radius: float, initial: fl
 
 _NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
 _REACH = 3  # pixels looked across beside a blob's edge for a depth
+_MIN_SECTORS = 4  # of 30 degrees, that the fitted outline must reach into
 
 
 def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, radius_px: float, depth_m: float,
@@ -151,6 +152,9 @@ def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, r
     edge = mask & (1 - cv2.erode(mask, np.ones((3, 3), np.uint8), borderValue=0))
     ey, ex = np.nonzero(edge)
     gy, gx = ey + r0, ex + c0
+    depth = np.full(mask.shape, np.nan)  # the point map's depths over the mask, NaN off the image
+    y0, y1, x0, x1 = max(r0, 0), min(r0 + mask.shape[0], H), max(c0, 0), min(c0 + mask.shape[1], W)
+    depth[y0 - r0:y1 - r0, x0 - c0:x1 - c0] = points[y0:y1, x0:x1, 2]
     on_border = (gy <= 0) | (gx <= 0) | (gy >= H - 1) | (gx >= W - 1)
     in_front = np.zeros(len(gy), bool)
     behind = np.zeros(len(gy), bool)
@@ -159,7 +163,7 @@ def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, r
         todo = np.ones(len(gy), bool)
         for k in range(1, _REACH + 1):
             outside = mask[ey + k * dy, ex + k * dx] == 0
-            z = points[np.clip(gy + k * dy, 0, H - 1), np.clip(gx + k * dx, 0, W - 1), 2]
+            z = depth[ey + k * dy, ex + k * dx]
             seen = todo & outside & (z == z)
             in_front |= seen & (z < depth_m - margin_m)
             behind |= seen & (z >= depth_m - margin_m)
@@ -177,8 +181,13 @@ def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, r
         for _ in range(5):
             dx, dy = x[use] - centre[0], y[use] - centre[1]
             dist = np.maximum(np.hypot(dx, dy), 1e-9)
-            J = np.stack([dx / dist, dy / dist], axis=1)  # d(dist)/d(-centre)
-            step, *_ = np.linalg.lstsq(J, dist - r, rcond=None)
+            jx, jy, res = dx / dist, dy / dist, dist - r  # (jx, jy) = d(dist)/d(-centre)
+            a, b, c = float(jx @ jx), float(jx @ jy), float(jy @ jy)
+            det = a * c - b * b
+            if not det > 1e-12:
+                return None
+            gx, gy = float(jx @ res), float(jy @ res)
+            step = np.array([c * gx - b * gy, a * gy - b * gx]) / det
             centre += step
             if float(step @ step) < 1e-8:
                 break
@@ -188,6 +197,6 @@ def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, r
         use = keep
     # an arc too short to fix a circle (a marker all but hidden): its centre is a guess
     sectors = np.unique((np.arctan2(y[use] - centre[1], x[use] - centre[0]) // (np.pi / 6)).astype(int))
-    if len(sectors) < 4 or np.hypot(centre[0] - cols.mean(), centre[1] - rows.mean()) > radius_px:
+    if len(sectors) < _MIN_SECTORS or np.hypot(centre[0] - cols.mean(), centre[1] - rows.mean()) > radius_px:
         return None
     return float(centre[0]), float(centre[1])

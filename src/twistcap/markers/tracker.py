@@ -26,7 +26,7 @@ from .smoothing import DepthFilter
 from .hsv import adapt_center, adapted_bounds, range_center, threshold
 
 _NAN3 = np.full(3, np.nan)
-_SLIVER = 0.15  # of a marker's disc: less showing, and no centre from its outline, and it counts as lost
+_SLIVER = 0.05  # of a marker's disc: less showing, and no centre from its outline, and it counts as lost
 _NAN2 = np.full(2, np.nan)
 
 
