@@ -186,8 +186,8 @@ def hidden_disc_centre(rows: np.ndarray, cols: np.ndarray, points: np.ndarray, r
             det = a * c - b * b
             if not det > 1e-12:
                 return None
-            gx, gy = float(jx @ res), float(jy @ res)
-            step = np.array([c * gx - b * gy, a * gy - b * gx]) / det
+            sx, sy = float(jx @ res), float(jy @ res)
+            step = np.array([c * sx - b * sy, a * sy - b * sx]) / det
             centre += step
             if float(step @ step) < 1e-8:
                 break

@@ -26,8 +26,8 @@ from .smoothing import DepthFilter
 from .hsv import adapt_center, adapted_bounds, range_center, threshold
 
 _NAN3 = np.full(3, np.nan)
-_SLIVER = 0.05  # of a marker's disc: less showing, and no centre from its outline, and it counts as lost
 _NAN2 = np.full(2, np.nan)
+_SLIVER = 0.05  # of a marker's disc: less showing, and no centre from its outline, and it counts as lost
 
 
 @dataclass
@@ -69,7 +69,6 @@ class _Blob:
     hsv: np.ndarray  # HSV of the window the blob was found in
     u0: int  # window origin
     v0: int
-    centred: bool = False  # (u, v) is the marker's image centre (Tracker._centred), not only the pixels' centroid
 
     def subset(self, keep: np.ndarray) -> "_Blob":
         rows, cols = self.rows[keep], self.cols[keep]
@@ -307,10 +306,10 @@ class MarkerTracker:
                 if position is None:
                     position = blob_position(points, b.rows, b.cols, radius, self.tc.depth_outlier_m, 3)
                     if radius > 0 and position[2] == position[2]:
-                        b = self._centred(points, b, position, radius)
-                        if b.centred:
+                        b, centred = self._centred(points, b, position, radius)
+                        if centred:
                             position = self._on_centroid_ray(points, b, position, radius)
-                        elif b.area < _SLIVER * math.pi * (self.camera.fx * radius / float(position[2])) ** 2:
+                        elif b.area < _SLIVER * self._disc_area(position, radius):
                             position = None  # a sliver of a marker, its centre unknown: lost, not guessed
                 if position is not None and s.pos is not None and s.lost == 0 and position[2] == position[2]:
                     if abs(position[2] - (s.pos[2] + s.vel3[2] * s.steps)) > self.tc.depth_gate_m:
@@ -335,21 +334,25 @@ class MarkerTracker:
         """Whether the blob shows the whole marker: clear of the image border and about as large as a sphere of
         ``radius`` at ``position`` looks (a partly hidden marker's centroid is off its centre)."""
         W, H = self.camera.width, self.camera.height
-        r_px = self.camera.fx * radius / float(position[2])
         if b.cols.min() <= 0 or b.rows.min() <= 0 or b.cols.max() >= W - 1 or b.rows.max() >= H - 1:
             return False
-        return b.area >= 0.8 * math.pi * r_px * r_px
+        return b.area >= 0.8 * self._disc_area(position, radius)
 
-    def _centred(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> _Blob:
-        """The blob with its (u, v) on the marker's image centre where that is known: the centroid of a whole blob,
-        or for a partly hidden one the centre of the disc that its outline's visible part draws
-        (:func:`hidden_disc_centre`). ``centred`` False where neither holds (a free sphere fit then)."""
-        r_px = self.camera.fx * radius / float(position[2])
-        if b.area < 0.97 * math.pi * r_px * r_px or not self._whole(b, position, radius):
+    def _disc_area(self, position: np.ndarray, radius: float) -> float:
+        """Pixels of the disc that a whole sphere of ``radius`` at ``position`` covers."""
+        return math.pi * (self.camera.fx * radius / float(position[2])) ** 2
+
+    def _centred(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> tuple[_Blob, bool]:
+        """(the blob, whether its (u, v) is the marker's image centre): the centroid of a whole blob, or for a
+        partly hidden one the centre of the disc that its outline's visible part draws (:func:`hidden_disc_centre`,
+        which replaces (u, v)). False where neither holds (a free sphere fit then)."""
+        whole = self._whole(b, position, radius)
+        if not whole or b.area < 0.97 * self._disc_area(position, radius):
+            r_px = self.camera.fx * radius / float(position[2])
             centre = hidden_disc_centre(b.rows, b.cols, points, r_px, float(position[2]), radius)
             if centre is not None:
-                return replace(b, u=centre[0], v=centre[1], centred=True)
-        return replace(b, centred=self._whole(b, position, radius))
+                return replace(b, u=centre[0], v=centre[1]), True
+        return b, whole
 
     def _on_centroid_ray(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> np.ndarray:
         """The marker's centre on the ray through its blob's image centroid (:func:`depth_on_ray`)."""
