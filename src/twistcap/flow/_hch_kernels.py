@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from .._numba import FASTMATH as _FAST
+from .._numba import add_moments3
 
 # params layout (float64 array): see pack_params
 P_RADIUS, P_RINGS, P_HB, P_HR, P_LB, P_LR, P_CB, P_CR, P_HW, P_MODE, P_MIN, P_DIST = range(12)
@@ -118,18 +119,10 @@ def _neighbours(points, u, v, radius, fx):
 @njit(cache=True, nogil=True, inline="always")  # compiled with its caller's fast-math flags
 def _plane(buf, n, px, py, pz):
     """Mean offset, centroid and camera-facing unit normal of the first n neighbours from ``_neighbours``."""
-    sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
+    m = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     for k in range(n):
-        ex, ey, ez = buf[k, 0], buf[k, 1], buf[k, 2]
-        sx += ex
-        sy += ey
-        sz += ez
-        sxx += ex * ex
-        sxy += ex * ey
-        sxz += ex * ez
-        syy += ey * ey
-        syz += ey * ez
-        szz += ez * ez
+        m = add_moments3(m, buf[k, 0], buf[k, 1], buf[k, 2])
+    sx, sy, sz, sxx, sxy, sxz, syy, syz, szz = m
     mx, my, mz = sx / n, sy / n, sz / n
     nv = smallest_eigenvector(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz, syy / n - my * my,
                               syz / n - my * mz, szz / n - mz * mz)

@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from .._numba import FASTMATH as _FAST
-from .._numba import solve_spd, symmetric_adjugate3
+from .._numba import add_moments4, solve_spd, symmetric_adjugate3
 from ._surface_kernels import depth_on_ray, ray_terms
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
@@ -183,25 +183,11 @@ def masked_lk(T, gx, gy, I, points_a, starts, initial, half, radius, iterations,
             if gain:
                 # Photometric model: the template is the sampled window times a gain that varies linearly across
                 # the window, plus an offset (least squares on [s, s x, s y, 1], offsets scaled by the half size).
-                m00 = m01 = m02 = m03 = m11 = m12 = m13 = m22 = m23 = 0.0
-                q0 = q1 = q2 = q3 = 0.0
+                m = (0.0,) * 14
                 for k in range(n):
                     c0 = s_vals[k]
-                    c1 = c0 * ddx[k] / half
-                    c2 = c0 * ddy[k] / half
-                    m00 += c0 * c0
-                    m01 += c0 * c1
-                    m02 += c0 * c2
-                    m03 += c0
-                    m11 += c1 * c1
-                    m12 += c1 * c2
-                    m13 += c1
-                    m22 += c2 * c2
-                    m23 += c2
-                    q0 += c0 * t[k]
-                    q1 += c1 * t[k]
-                    q2 += c2 * t[k]
-                    q3 += t[k]
+                    m = add_moments4(m, c0, c0 * ddx[k] / half, c0 * ddy[k] / half, t[k])
+                m03, m13, m23, q3, m00, m01, m02, q0, m11, m12, q1, m22, q2, _ = m
                 M[0, 0], M[0, 1], M[0, 2], M[0, 3] = m00, m01, m02, m03
                 M[1, 1], M[1, 2], M[1, 3] = m11, m12, m13
                 M[2, 2], M[2, 3], M[3, 3] = m22, m23, float(n)

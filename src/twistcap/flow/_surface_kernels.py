@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .._numba import FASTMATH as _FAST
-from .._numba import solve_spd, symmetric_adjugate3
+from .._numba import add_moments3, add_quadric_moments, solve_spd, symmetric_adjugate3
 from ._hch_kernels import _neighbours
 
 SURFACE_SIZE = 15
@@ -39,6 +39,16 @@ def _in_plane_axes(nx, ny, nz):
     return ax, ay, az, ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _neighbourhood(points, u, v, radius, fx, min_points):
+    """``_neighbours`` of pixel (u, v) and their count, the count 0 where the pixel is outside the image or has
+    fewer than ``min_points`` neighbours."""
+    if u < 0 or u >= points.shape[1] or v < 0 or v >= points.shape[0]:
+        return np.empty((0, 6)), 0
+    buf, n = _neighbours(points, u, v, radius, fx)
+    return buf, (n if n >= min_points else 0)
+
+
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _ray_plane(buf, n, px, py, pz):
     """The plane of the first n neighbours from ``_neighbours`` of the point (px, py, pz), fitted along the rays:
@@ -47,20 +57,11 @@ def _ray_plane(buf, n, px, py, pz):
     axes fit takes them as across the plane, and tilts the plane as noise grows). Returns (a, b, g, ok):
     1/z = a x + b y + g on the plane."""
     x0, y0, w0 = px / pz, py / pz, 1.0 / pz
-    sxx = sxy = syy = sx = sy = sw = sxw = syw = 0.0
+    m = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     for k in range(n):  # about the centre's ray, for precision
         qz = pz + buf[k, 2]
-        x = (px + buf[k, 0]) / qz - x0
-        y = (py + buf[k, 1]) / qz - y0
-        w = 1.0 / qz - w0
-        sx += x
-        sy += y
-        sw += w
-        sxx += x * x
-        sxy += x * y
-        syy += y * y
-        sxw += x * w
-        syw += y * w
+        m = add_moments3(m, (px + buf[k, 0]) / qz - x0, (py + buf[k, 1]) / qz - y0, 1.0 / qz - w0)
+    sx, sy, sw, sxx, sxy, sxw, syy, syw, _ = m
     c00, c01, c02, c11, c12, c22, det = symmetric_adjugate3(sxx, sxy, sx, syy, sy, float(n))
     if not abs(det) > 0:
         return 0.0, 0.0, 0.0, False
@@ -75,21 +76,18 @@ def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
     """``out`` (N, 15): the quadric surface (module docstring) of the neighbourhood within ``radius`` of each
     integer pixel (us, vs), and ``lifted`` (N, 3): where the viewing ray ``rays`` (N, 2; normalised x, y) meets its
     plane (as :func:`lift_on_rays`); NaN where it has fewer than ``min_points`` points."""
-    H, W = points.shape[0], points.shape[1]
     M = np.zeros((6, 6))
     r = np.zeros(6)
     q = np.zeros(6)
     L = np.zeros((6, 6))
     y6 = np.zeros(6)
     for i in range(len(us)):
-        u, v = us[i], vs[i]
         out[i, :] = np.nan
         lifted[i, 0] = lifted[i, 1] = lifted[i, 2] = np.nan
-        if u < 0 or u >= W or v < 0 or v >= H:
+        buf, n = _neighbourhood(points, us[i], vs[i], radius, fx, min_points)
+        if n == 0:
             continue
-        buf, n = _neighbours(points, u, v, radius, fx)
-        if n < min_points or n == 0:
-            continue
+        u, v = us[i], vs[i]
         px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
         a, b, g, fitted = _ray_plane(buf, n, px, py, pz)
         norm = math.sqrt(a * a + b * b + g * g)
@@ -109,35 +107,12 @@ def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
         ax, ay, az, bx, by, bz = _in_plane_axes(nx, ny, nz)
         # least squares of the heights h on (1, x, y, x^2, xy, y^2), x and y in radii: the moments of x^i y^j up to
         # the fourth order fill the normal matrix
-        s00 = s10 = s01 = s20 = s11 = s02 = s30 = s21 = s12 = s03 = s40 = s31 = s22 = s13 = s04 = 0.0
-        h0 = h1 = h2 = h3 = h4 = h5 = 0.0
+        m = (0.0,) * 21
         for k in range(n):
             dx, dy, dz = buf[k, 0] - mx, buf[k, 1] - my, buf[k, 2] - mz
-            x = (dx * ax + dy * ay + dz * az) / radius
-            y = (dx * bx + dy * by + dz * bz) / radius
-            h = dx * nx + dy * ny + dz * nz
-            xx, xy, yy = x * x, x * y, y * y
-            s00 += 1.0
-            s10 += x
-            s01 += y
-            s20 += xx
-            s11 += xy
-            s02 += yy
-            s30 += xx * x
-            s21 += xx * y
-            s12 += x * yy
-            s03 += yy * y
-            s40 += xx * xx
-            s31 += xx * xy
-            s22 += xx * yy
-            s13 += xy * yy
-            s04 += yy * yy
-            h0 += h
-            h1 += h * x
-            h2 += h * y
-            h3 += h * xx
-            h4 += h * xy
-            h5 += h * yy
+            m = add_quadric_moments(m, (dx * ax + dy * ay + dz * az) / radius, (dx * bx + dy * by + dz * bz) / radius,
+                                    dx * nx + dy * ny + dz * nz)
+        s00, s10, s01, s20, s11, s02, s30, s21, s12, s03, s40, s31, s22, s13, s04, h0, h1, h2, h3, h4, h5 = m
         M[0, 0], M[0, 1], M[0, 2], M[0, 3], M[0, 4], M[0, 5] = s00, s10, s01, s20, s11, s02
         M[1, 1], M[1, 2], M[1, 3], M[1, 4], M[1, 5] = s20, s11, s30, s21, s12
         M[2, 2], M[2, 3], M[2, 4], M[2, 5] = s02, s21, s12, s03
@@ -210,15 +185,12 @@ def lift_on_rays(points, fx, us, vs, rays, radius, min_points, out):
     """``out`` (N, 3): where each viewing ray ``rays`` (N, 2; normalised x, y) meets the plane fitted along the
     rays (``_ray_plane``) to the neighbourhood of integer pixel (us, vs); NaN where the neighbourhood has fewer
     than ``min_points`` points."""
-    H, W = points.shape[0], points.shape[1]
     for i in range(len(us)):
-        u, v = us[i], vs[i]
         out[i, 0] = out[i, 1] = out[i, 2] = np.nan
-        if u < 0 or u >= W or v < 0 or v >= H:
+        buf, n = _neighbourhood(points, us[i], vs[i], radius, fx, min_points)
+        if n == 0:
             continue
-        buf, n = _neighbours(points, u, v, radius, fx)
-        if n < min_points or n == 0:
-            continue
+        u, v = us[i], vs[i]
         a, b, g, fitted = _ray_plane(buf, n, points[v, u, 0], points[v, u, 1], points[v, u, 2])
         inv = a * rays[i, 0] + b * rays[i, 1] + g
         if not (fitted and inv > 0):
