@@ -126,6 +126,36 @@ def test_rigid_motion_of_a_textured_surface_gives_that_motion(angle, ax, ay, tx,
     assert np.median(err) < 0.0006 and np.percentile(err, 90) < 0.0015  # 1 px = 3.4 mm here
 
 
+def test_the_forward_and_backward_runs_averaged_halve_the_end_pixels_noise():
+    """Lucas-Kanade's backward run (from the end back to frame a) is a second measurement of the same motion:
+    the end moved back by half the forward-backward distance has its two runs' errors averaged. With colour noise
+    in both frames the ends' pixel error falls from 0.29 px rms to 0.18 (measured)."""
+    T = rotation_about(np.array([0.2, 1.0, 0.3]), np.array([0.0, 0.0, 0.9]), np.radians(2.0))
+    T[:3, 3] += [0.002, -0.001, 0.0]
+    errors = {}
+    for average in (False, True):
+        config = replace(FlowConfig(), lk_fb_average="on" if average else "off", lk_fb_tolerance_px=2.0,
+                         coherence_px=0.0)
+        err = []
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            frames = []
+            for pose in (np.eye(4), T):
+                frame, mask = textured_box_frame(pose)
+                noisy = np.clip(frame.color + rng.normal(0, 6.0, frame.color.shape), 0, 255).astype(np.uint8)
+                frames.append((Frame(0, 0.0, noisy, frame.points), mask))
+            (fa, mask), (fb, _) = frames
+            ffa, ffb = prepare_frame(fa, CAM, config.hch), prepare_frame(fb, CAM, config.hch)
+            pixels = sample_markers(ffa, mask, config)
+            flow = hch_flow(ffa, ffb, pixels, CAM, config, motion=T)
+            X = fa.points[pixels[:, 1], pixels[:, 0]].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+            true_px = np.stack([CAM.fx * X[:, 0] / X[:, 2] + CAM.cx, CAM.fy * X[:, 1] / X[:, 2] + CAM.cy], axis=1)
+            err.append(np.linalg.norm(flow.end_px - true_px, axis=1)[flow.valid])
+        errors[average] = float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+    assert errors[False] > 0.05  # the noise shows
+    assert errors[True] < 0.8 * errors[False], errors
+
+
 def test_no_motion_gives_zero_flow():
     fa, mask = textured_box_frame(noise=0.0015, seed=1)
     fb, _ = textured_box_frame(noise=0.0015, seed=2)  # same scene, new noise

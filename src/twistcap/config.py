@@ -147,7 +147,9 @@ class FlowConfig:
     fb_tolerance_px: float = 1.0  # HCH-only matches: search back must return within this (0 disables)
     refine: Literal["lk", "parabola", "none"] = "lk"  # below the grid: Lucas-Kanade, or the distance parabola
     hch_fallback: bool = False  # refine = lk: points Lucas-Kanade cannot refine fall back to HCH alone
-    lk_fb_tolerance_px: float = 0.5  # Lucas-Kanade refinement: forward-backward error allowed
+    lk_fb_tolerance_px: float = 0.8  # Lucas-Kanade refinement: forward-backward error allowed
+    lk_fb_average: Literal["auto", "on", "off"] = "auto"  # the end moved back by half the forward-backward error,
+    #                   averaging the two runs' errors (method.md); auto: on for RGB-D, off on stereo
     lk_back_check: Literal["masked", "pyramid"] = "masked"  # the backward run: the same masked Lucas-Kanade
     #                                 (from the predicted motion), or OpenCV's pyramidal one (from zero motion)
     lk_max_shift_px: float = 4.0  # Lucas-Kanade may move the HCH match at most this far
@@ -169,6 +171,11 @@ class FlowConfig:
                   "stereo_lk_half_window_px", "stereo_lk_depth_tol_m")
         if not 0 < self.ratio <= 1:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
+
+    def lk_fb_average_for(self, stereo: bool) -> bool:
+        """``lk_fb_average`` made concrete: "auto" averages on RGB-D and not on stereo (measured, stereo's right
+        forearm at 1 Hz then read 0.967 against 0.973, docs/history.md 2026-12-17)."""
+        return self.lk_fb_average == "on" or (self.lk_fb_average == "auto" and not stereo)
 
     def lk_mask_for(self, stereo: bool) -> str:
         """``lk_mask`` made concrete: "auto" is symmetric on RGB-D and the plain surface mask on stereo (measured,

@@ -252,7 +252,8 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     fraction of a pixel, which a histogram cannot. A refinement is trusted when it moved at most
     ``lk_max_shift_px`` from the HCH match and a backward run from where it ended returns within
     ``lk_fb_tolerance_px`` of the start; the backward run knows the predicted motion, not the start or the
-    forward match (``lk_back_check``: the same masked tracker, default, or OpenCV's pyramidal one).
+    forward match (``lk_back_check``: the same masked tracker, default, or OpenCV's pyramidal one). With
+    ``lk_fb_average`` the end is moved back by half the forward-backward error: the two runs' errors averaged.
     ``pred_uv``: the predicted end positions, None when the caller predicted nothing; ``motion``: the predicted
     rigid motion (4x4) the windows follow, None for plain translating windows.
     """
@@ -295,6 +296,10 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     fb = np.hypot(*(back - pixels[sel]).T)
     moved = np.hypot(*(p1 - end_uv[sel]).T)
     trust = status & status_back & (moved <= config.lk_max_shift_px) & (fb <= config.lk_fb_tolerance_px)
+    if config.lk_fb_average_for(ff_a.stereo_q is not None):
+        # The backward run measured the same motion again: its end misses the start by the two runs' errors
+        # together, so half of that distance taken off the forward end averages them.
+        p1 = p1 - 0.5 * (back - pixels[sel])
     out[sel[trust]] = p1[trust]
     ok[sel[trust]] = True
     return out, ok, edge
