@@ -119,7 +119,7 @@ def _neighbours(points, u, v, radius, fx):
 @njit(cache=True, nogil=True, inline="always")  # compiled with its caller's fast-math flags
 def _plane(buf, n, px, py, pz):
     """Mean offset, centroid and camera-facing unit normal of the first n neighbours from ``_neighbours``."""
-    m = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    m = (0.0,) * 9
     for k in range(n):
         m = add_moments3(m, buf[k, 0], buf[k, 1], buf[k, 2])
     sx, sy, sz, sxx, sxy, sxz, syy, syz, szz = m

@@ -57,7 +57,7 @@ def _ray_plane(buf, n, px, py, pz):
     axes fit takes them as across the plane, and tilts the plane as noise grows). Returns (a, b, g, ok):
     1/z = a x + b y + g on the plane."""
     x0, y0, w0 = px / pz, py / pz, 1.0 / pz
-    m = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    m = (0.0,) * 9
     for k in range(n):  # about the centre's ray, for precision
         qz = pz + buf[k, 2]
         m = add_moments3(m, (px + buf[k, 0]) / qz - x0, (py + buf[k, 1]) / qz - y0, 1.0 / qz - w0)

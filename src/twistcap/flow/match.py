@@ -293,13 +293,13 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
         if config.lk_back_check == "masked":  # no prediction: refined from where the pyramidal run got to
             back, status_back = _masked_back(ff_a, ff_b, p1, np.where(status_back[:, None], back, np.nan), half,
                                              config, _window_warp(camera, None, config))
-    fb = np.hypot(*(back - pixels[sel]).T)
+    fb = back - pixels[sel]  # the forward-backward error
     moved = np.hypot(*(p1 - end_uv[sel]).T)
-    trust = status & status_back & (moved <= config.lk_max_shift_px) & (fb <= config.lk_fb_tolerance_px)
+    trust = status & status_back & (moved <= config.lk_max_shift_px) & (np.hypot(*fb.T) <= config.lk_fb_tolerance_px)
     if config.lk_fb_average_for(ff_a.stereo_q is not None):
         # The backward run measured the same motion again: its end misses the start by the two runs' errors
         # together, so half of that distance taken off the forward end averages them.
-        p1 = p1 - 0.5 * (back - pixels[sel])
+        p1 = p1 - 0.5 * fb
     out[sel[trust]] = p1[trust]
     ok[sel[trust]] = True
     return out, ok, edge

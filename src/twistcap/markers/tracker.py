@@ -338,9 +338,13 @@ class MarkerTracker:
             return False
         return b.area >= 0.8 * self._disc_area(position, radius)
 
+    def _disc_radius_px(self, position: np.ndarray, radius: float) -> float:
+        """Radius in pixels of the disc that a sphere of ``radius`` at ``position`` covers."""
+        return self.camera.fx * radius / float(position[2])
+
     def _disc_area(self, position: np.ndarray, radius: float) -> float:
         """Pixels of the disc that a whole sphere of ``radius`` at ``position`` covers."""
-        return math.pi * (self.camera.fx * radius / float(position[2])) ** 2
+        return math.pi * self._disc_radius_px(position, radius) ** 2
 
     def _centred(self, points: np.ndarray, b: _Blob, position: np.ndarray, radius: float) -> tuple[_Blob, bool]:
         """(the blob, whether its (u, v) is the marker's image centre): the centroid of a whole blob, or for a
@@ -348,8 +352,8 @@ class MarkerTracker:
         which replaces (u, v)). False where neither holds (a free sphere fit then)."""
         whole = self._whole(b, position, radius)
         if not whole or b.area < 0.97 * self._disc_area(position, radius):
-            r_px = self.camera.fx * radius / float(position[2])
-            centre = hidden_disc_centre(b.rows, b.cols, points, r_px, float(position[2]), radius)
+            centre = hidden_disc_centre(b.rows, b.cols, points, self._disc_radius_px(position, radius),
+                                        float(position[2]), radius)
             if centre is not None:
                 return replace(b, u=centre[0], v=centre[1]), True
         return b, whole
