@@ -159,6 +159,25 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
     assert abs(np.mean(errors["own sigma"])) < 0.1
 
 
+def test_the_automatic_depth_weight_is_the_median_of_the_recent_fits_own(rng):
+    """One fit's depth weight from its residuals is noisy, and on a coarse print it followed the frames' motion
+    (gain 1.013 / 1.008 with a weight per fit, 1.008 / 1.001 pooled over 30 fits; docs/history.md). With recent
+    weights given, the fit uses the median of those and its own, and still reports its own."""
+    pts, _, axis_pt = limb_surface(n=250, seed=6)
+    end = _turned_and_moved(pts, axis_pt, 5.0, rng)
+    start, end = _along_ray_noise(pts, 0.002, rng), _along_ray_noise(end, 0.002, rng)
+    own = fit_twist(start, end, X_AXIS, JOINT)
+    assert 0.05 < own.depth_weight < 1.0
+    pooled = fit_twist(start, end, X_AXIS, JOINT, recent_depth_weights=[0.9] * 29)
+    fixed = fit_twist(start, end, X_AXIS, TwistConfig(fit_space="joint", depth_weight=0.9))
+    assert pooled.rate_rad == pytest.approx(fixed.rate_rad, abs=1e-12)
+    assert pooled.rate_rad != pytest.approx(own.rate_rad, abs=1e-6)
+    assert pooled.depth_weight == pytest.approx(own.depth_weight, abs=1e-12)
+    assert fit_twist(start, end, X_AXIS, JOINT, recent_depth_weights=[0.9]).rate_rad == pytest.approx(
+        fit_twist(start, end, X_AXIS, TwistConfig(fit_space="joint", depth_weight=(0.9 + own.depth_weight) / 2)
+                  ).rate_rad, abs=1e-12)  # the median of two: their mean
+
+
 def test_joint_fit_kernel_matches_numpy_reference(rng):
     """The numba Gauss-Newton step of the joint fit is the twin of the NumPy one: same residuals, same reduced
     normal equations over the inliers, same per-flow terms (random flows, a motion away from identity)."""

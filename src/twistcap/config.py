@@ -248,6 +248,7 @@ class TwistConfig:
     fit_space: Literal["auto", "3d", "joint"] = "auto"  # rigid fit of the flows: 3D Kabsch, or joint with
     #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: joint
     depth_weight: float = -1.0  # joint: weight of depths against image positions; < 0: from the residuals
+    depth_weight_fits: int = 30  # ... of this link's last this many fits (the median; 1: each fit its own)
     predict_twist: bool = True  # search around points turned by the last measured rate (failed: other turns)
     frame_gap: int = 1  # > 1: match frame t also against t-k and average, in place of the keyframes
     keyframe_max_deg: float = 15.0  # match frame t also against a kept keyframe and fuse the two by their
@@ -274,6 +275,8 @@ class TwistConfig:
                   "max_lateral_m", "max_lateral_filtered_m", "limb_tolerance_m")
         if self.frame_gap < 1:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
+        if not 1 <= self.depth_weight_fits <= 1000:
+            raise InputError(f"twist.depth_weight_fits: must be from 1 to 1000, got {self.depth_weight_fits}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
         if not 0 < self.limb_radius_m[0] < self.limb_radius_m[1]:

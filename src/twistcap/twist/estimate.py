@@ -16,6 +16,8 @@ mirrored case; otherwise not at all. The paper credits a constant angle per fram
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +43,7 @@ class TwistFit:
     slope_stderr_rad: float = float("nan")
     mean_fraction: float = float("nan")
     inliers: np.ndarray | None = None  # (N,) bool over the flows given
+    depth_weight: float = float("nan")  # joint fit: sigma_across / sigma_depth measured on this fit's residuals
 
 
 _NO_FIT = TwistFit(float("nan"), float("nan"), 0, 0.0, np.eye(3), np.zeros(3))
@@ -107,7 +110,8 @@ def robust_rigid(start: np.ndarray, end: np.ndarray, triples: np.ndarray, probe:
 
 def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None, *,
               start_sigma: np.ndarray | None = None, end_sigma: np.ndarray | None = None,
-              profile: tuple[np.ndarray, np.ndarray] | None = None) -> TwistFit:
+              profile: tuple[np.ndarray, np.ndarray] | None = None,
+              recent_depth_weights: Sequence[float] = ()) -> TwistFit:
     """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
 
     RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
@@ -116,7 +120,9 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     "auto"; here anything but "joint" is the 3D fit). ``start_sigma`` / ``end_sigma`` (N,), the depth
     standard deviations the flow stage measured (stereo; NaN where unknown), weight the joint fit's depths.
     ``profile`` = (a point on the limb's axis (3,), each start's fraction along the link (N,)): the joint fit then
-    also lets the twist vary linearly along the axis (``slope_rad``).
+    also lets the twist vary linearly along the axis (``slope_rad``). ``recent_depth_weights``: the depth weights
+    that recent fits' residuals gave (``TwistFit.depth_weight``), pooled with this fit's own where
+    ``config.depth_weight`` is automatic (:func:`refine_joint`).
     """
     n = len(start)
     if n < config.min_flows:
@@ -127,17 +133,18 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     end = np.ascontiguousarray(end, dtype=np.float64)
     R, t, inliers = robust_rigid_kernel(start, end, triples, probe, 1.5 * config.inlier_m, config.inlier_m,
                                         config.inlier_sigma, config.min_flows)
-    slope = slope_err = mean_fraction = float("nan")
+    slope = slope_err = mean_fraction = measured_w = float("nan")
     if config.fit_space == "joint":
-        R, t, inliers, stderr, slope, slope_err, mean_fraction = refine_joint(
-            start, end, R, t, inliers, axis, config, start_sigma=start_sigma, end_sigma=end_sigma, profile=profile)
+        R, t, inliers, stderr, slope, slope_err, mean_fraction, measured_w = refine_joint(
+            start, end, R, t, inliers, axis, config, start_sigma=start_sigma, end_sigma=end_sigma, profile=profile,
+            recent_depth_weights=recent_depth_weights)
     else:
         stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
         if profile is not None:
             mean_fraction = float(np.mean(profile[1][inliers]))
     rate = swing_twist_angle(R, axis)
     return TwistFit(rate, stderr, int(inliers.sum()), float(inliers.mean()), R, t, slope, slope_err, mean_fraction,
-                    inliers)
+                    inliers, measured_w)
 
 
 def _across_basis(ray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +181,8 @@ def _relative_precision(sigma: np.ndarray | None, n: int) -> np.ndarray:
 
 def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray,
                  axis: np.ndarray, config, iterations: int = 5, *, start_sigma: np.ndarray | None = None,
-                 end_sigma: np.ndarray | None = None, profile: tuple[np.ndarray, np.ndarray] | None = None):
+                 end_sigma: np.ndarray | None = None, profile: tuple[np.ndarray, np.ndarray] | None = None,
+                 recent_depth_weights: Sequence[float] = ()):
     """Maximum-likelihood rigid motion with each flow's start depth as an unknown (two-view bundle adjustment).
 
     The start pixel's viewing ray is exact (it is where the invisible marker was sampled); its depth and the
@@ -191,16 +199,23 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     first turned about the axis line by gamma (f_i - mean f) before the rigid motion: a twist that grows along
     the limb, as a forearm's skin does, with gamma (the slope) a seventh unknown.
 
-    Returns (R, t, inliers, twist standard error, slope, slope standard error, mean fraction of the inliers).
+    With ``config.depth_weight`` < 0, w is the median of this fit's own estimate and ``recent_depth_weights``
+    (earlier fits' own). The ratio of the two noise levels is the sensor's and the scene's, not the frame's: one
+    fit's estimate from its residuals is noisy, and its noise follows the frame's motion (LK errors grow with it),
+    so a weight fitted per frame moved the gain with the texture (docs/history.md, 2026-12-17 (night)).
+
+    Returns (R, t, inliers, twist standard error, slope, slope standard error, mean fraction of the inliers, the
+    w this fit's residuals give).
     """
     d = start / np.linalg.norm(start, axis=1, keepdims=True)  # start rays
     s = np.linalg.norm(start, axis=1)  # distances along them: the per-flow unknowns
     s_meas = s.copy()
     ray = end / np.linalg.norm(end, axis=1, keepdims=True)
     a, b = _across_basis(ray)
+    measured_w = _depth_weight(start @ R.T + t - end, ray, a, b, inliers)
     w = float(config.depth_weight)
     if w < 0:
-        w = _depth_weight(start @ R.T + t - end, ray, a, b, inliers)
+        w = float(np.median([measured_w, *recent_depth_weights]))
     n = len(start)
     ws = w * _relative_precision(start_sigma, n)  # per-flow depth weights
     we = w * _relative_precision(end_sigma, n)
@@ -232,7 +247,7 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
                 slope_err = float(np.sqrt(max(cov[6, 6], 0.0)))
         except np.linalg.LinAlgError:
             pass
-    return R, t, inliers, stderr, (gamma if k == 7 else float("nan")), slope_err, mean_fraction
+    return R, t, inliers, stderr, (gamma if k == 7 else float("nan")), slope_err, mean_fraction, measured_w
 
 
 def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, axis=None, centre=None, xi=None, gamma=0.0):

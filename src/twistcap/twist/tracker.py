@@ -270,6 +270,8 @@ class LinkTwist:
         self.keyframe: _Keyframe | None = None
         self.limb = LimbModel(self.config)
         self._samples: dict[int, _Sample] = {}  # frame number -> the link's invisible markers there
+        # the depth weights that recent fits' residuals gave (the sensor's and the scene's, kept across losses)
+        self._depth_weights: deque[float] = deque(maxlen=self.config.depth_weight_fits - 1)
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
@@ -325,7 +327,10 @@ class LinkTwist:
         profile = None
         if self.config.profile == "linear" and v.any():
             profile = (centre, _fractions(flow.start[v], A0, B0, sample.axis))
-        fit = fit_twist(flow.start[v], flow.end[v], sample.axis, self.config, **_depth_sigmas(flow), profile=profile)
+        fit = fit_twist(flow.start[v], flow.end[v], sample.axis, self.config, **_depth_sigmas(flow), profile=profile,
+                        recent_depth_weights=tuple(self._depth_weights))
+        if math.isfinite(fit.depth_weight):
+            self._depth_weights.append(fit.depth_weight)
         distal = self.limb.distal(fit.rate_rad, fit.mean_fraction)
         return _Match(flow, fit, distal, T, sample.axis)
 
