@@ -160,9 +160,9 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
 
 
 def test_the_automatic_depth_weight_is_the_median_of_the_recent_fits_own(rng):
-    """One fit's depth weight from its residuals is noisy, and on a coarse print it followed the frames' motion
-    (gain 1.013 / 1.008 with a weight per fit, 1.008 / 1.001 pooled over 30 fits; docs/history.md). With recent
-    weights given, the fit uses the median of those and its own, and still reports its own."""
+    """One fit's depth weight from its residuals scatters by 2-3x between frames, and on a coarse print the gain
+    followed it (1.026 / 1.019 with a weight per fit, 1.012 / 1.017 pooled over 30 fits; docs/history.md). With
+    recent weights given, the fit uses the median of those and its own, and still reports its own."""
     pts, _, axis_pt = limb_surface(n=250, seed=6)
     end = _turned_and_moved(pts, axis_pt, 5.0, rng)
     start, end = _along_ray_noise(pts, 0.002, rng), _along_ray_noise(end, 0.002, rng)

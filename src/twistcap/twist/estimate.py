@@ -201,8 +201,8 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
 
     With ``config.depth_weight`` < 0, w is the median of this fit's own estimate and ``recent_depth_weights``
     (earlier fits' own). The ratio of the two noise levels is the sensor's and the scene's, not the frame's: one
-    fit's estimate from its residuals is noisy, and its noise follows the frame's motion (LK errors grow with it),
-    so a weight fitted per frame moved the gain with the texture (docs/history.md, 2026-12-17 (night)).
+    fit's estimate from its residuals scatters by 2-3x between frames, and a weight fitted per fit moved the gain
+    with the sleeve's print (docs/history.md, 2026-12-17 (evening)).
 
     Returns (R, t, inliers, twist standard error, slope, slope standard error, mean fraction of the inliers, the
     w this fit's residuals give).
