@@ -213,9 +213,26 @@ def test_motion_from_real_mocap_has_rigid_segments_and_twist():
     assert np.all(arm.elbow[:, 2] > 0.5)  # in front of the camera
 
 
+def test_the_sleeve_print_has_the_patch_size_asked_for():
+    """sleeve_patch_m scales the print's patches: a coarse print has fewer patch edges along a texel row than a
+    fine one (patches of 2.5 cm against 5 mm: about five times fewer); the default is the 1 cm print."""
+    from twistcap.synth.textures import sleeve_print
+
+    def edges_per_row(patch_m):
+        texture = sleeve_print(np.random.default_rng(3), 1.0, patch_m)
+        jumps = np.abs(np.diff(texture, axis=1)).sum(axis=2) > 0.1
+        return jumps.sum(axis=1).mean()
+
+    fine, default, coarse = edges_per_row(0.005), edges_per_row(0.01), edges_per_row(0.025)
+    assert fine > 1.6 * default > 1.6 * 1.6 * coarse
+    assert 3.5 < fine / coarse < 7.0
+
+
 def test_bad_synth_config(tmp_path):
     with pytest.raises(InputError, match="frames: must be positive"):
         load_synth_config(None, frames=0)
+    with pytest.raises(InputError, match="sleeve_patch_m: must be from 0.003 to 0.05 m"):
+        load_synth_config(None, sleeve_patch_m=0.2)
     cfg = tmp_path / "s.toml"
     cfg.write_text("frames = 10\n[sensor]\ndepth_noise = 0.1\n")
     with pytest.raises(InputError, match=r"s.toml: sensor.depth_noise: unknown key|unknown key 'depth_noise'"):

@@ -157,6 +157,7 @@ class SynthConfig:
     sleeve: Literal["textured", "plain"] = "textured"
     sleeve_contrast: float = 1.0  # the sleeve print's deviations from its mean colour, scaled: 1 a printed
     #                               fabric of modest contrast, 2 a bold print, 0.3 a faint knit
+    sleeve_patch_m: float = 0.01  # the size of the print's patches: 0.005 a fine print, 0.025 a coarse one
     sleeve_relief_m: float = 0.0015
     twist_profile: Literal["rigid", "linear", "csv"] = "rigid"  # how the sleeve's twist varies along the forearm:
     #   rigid (all of it turns with the hand), linear (0 at the elbow to the full twist at the wrist, as a forearm's
@@ -175,6 +176,8 @@ class SynthConfig:
             raise InputError(f"marker_radius_m: must be from 0.005 to 0.05 m, got {self.marker_radius_m!r}")
         if not 0.05 <= self.sleeve_contrast <= 3.0:
             raise InputError(f"sleeve_contrast: must be from 0.05 to 3, got {self.sleeve_contrast!r}")
+        if not 0.003 <= self.sleeve_patch_m <= 0.05:
+            raise InputError(f"sleeve_patch_m: must be from 0.003 to 0.05 m, got {self.sleeve_patch_m!r}")
         if self.twist_profile == "csv" and self.motion != "csv":
             raise InputError("twist_profile = 'csv' needs motion = 'csv' (the profile is read from its "
                              "S_TWIST_deg@F columns)")

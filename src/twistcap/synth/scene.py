@@ -18,7 +18,7 @@ from ..geometry import axis_angle_matrix, frame_from_axis, normalize, rigid, tra
 from ..types import CameraModel
 from .motion import SceneMotion
 from .render import Lighting, Primitive
-from .textures import hsv_to_rgb01, patch_texture, relief_map
+from .textures import hsv_to_rgb01, patch_texture, relief_map, sleeve_print
 
 UPPER_ARM_RADIUS = 0.042
 SHOULDER_SPHERE = 0.05
@@ -82,7 +82,7 @@ class SceneModel:
     def _textures(self, rng: np.random.Generator) -> None:
         c = self.config
         # Wall: 1.2 m per 512 texels, blotches of ~5 cm, muted. Shirt and upper sleeves: one bluish
-        # garment. Forearm sleeves: multicoloured patches of ~1 cm (the "invisible markers").
+        # garment. Forearm sleeves: multicoloured patches (the "invisible markers"), ~1 cm by default.
         self.wall_texture = patch_texture(rng, (512, 512), n_colors=8, scale_px=20, max_saturation=60,
                                           value_range=(60, 170))
         self.shirt_texture = patch_texture(rng, (256, 256), n_colors=4, scale_px=14, max_saturation=70,
@@ -92,11 +92,7 @@ class SceneModel:
         self.sleeve_relief = {}
         for side in ("R", "L"):
             if c.sleeve == "textured":
-                # 512 texels around (~0.4 mm) and along (~0.5 mm); patches of ~1 cm.
-                texture = patch_texture(rng, (512, 512), n_colors=7, scale_px=22, max_saturation=70,
-                                        shading_std=0.15)
-                mean = texture.mean(axis=(0, 1))
-                self.sleeve_texture[side] = np.clip(mean + c.sleeve_contrast * (texture - mean), 0.0, 1.0)
+                self.sleeve_texture[side] = sleeve_print(rng, c.sleeve_contrast, c.sleeve_patch_m)
             else:
                 self.sleeve_texture[side] = None
             self.sleeve_relief[side] = (relief_map(rng, (256, 256), amplitude_m=c.sleeve_relief_m)

@@ -90,3 +90,13 @@ def sample_bilinear(texture: np.ndarray, rows: np.ndarray, cols: np.ndarray, *, 
     top = texture[r0, c0] * (1 - fc) + texture[r0, c1] * fc
     bottom = texture[r1, c0] * (1 - fc) + texture[r1, c1] * fc
     return top * (1 - fr) + bottom * fr
+
+
+def sleeve_print(rng: np.random.Generator, contrast: float = 1.0, patch_m: float = 0.01) -> np.ndarray:
+    """A forearm sleeve's print, (512, 512, 3) RGB albedo in 0..1: 512 texels around the sleeve (~0.4 mm) and
+    along it (~0.5 mm), multicoloured patches of about ``patch_m`` (22 texels for 1 cm), their deviations from
+    the mean colour scaled by ``contrast``."""
+    texture = patch_texture(rng, (512, 512), n_colors=7, scale_px=22.0 * patch_m / 0.01, max_saturation=70,
+                            shading_std=0.15)
+    mean = texture.mean(axis=(0, 1))
+    return np.clip(mean + contrast * (texture - mean), 0.0, 1.0)
