@@ -315,6 +315,8 @@ def test_twist_settings_left_to_the_sensor():
         TwistConfig(frame_gap=0)
     with pytest.raises(Exception, match="twist.keyframe_max_deg"):
         TwistConfig(keyframe_max_deg=-5)
+    with pytest.raises(Exception, match="twist.depth_weight_fits"):
+        TwistConfig(depth_weight_fits=0)
 
 
 @pytest.fixture(scope="module")

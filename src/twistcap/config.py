@@ -275,10 +275,10 @@ class TwistConfig:
                   "max_lateral_m", "max_lateral_filtered_m", "limb_tolerance_m")
         if self.frame_gap < 1:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
-        if not 1 <= self.depth_weight_fits <= 1000:
-            raise InputError(f"twist.depth_weight_fits: must be from 1 to 1000, got {self.depth_weight_fits}")
         if self.frame_gap > 10:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
+        if not 1 <= self.depth_weight_fits <= 1000:
+            raise InputError(f"twist.depth_weight_fits: must be from 1 to 1000, got {self.depth_weight_fits}")
         if not 0 < self.limb_radius_m[0] < self.limb_radius_m[1]:
             raise InputError(f"twist.limb_radius_m: need 0 < min < max, got {list(self.limb_radius_m)}")
         if not 0 <= self.keyframe_max_deg <= 90:

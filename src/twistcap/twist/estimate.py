@@ -17,7 +17,6 @@ mirrored case; otherwise not at all. The paper credits a constant angle per fram
 from __future__ import annotations
 
 from collections.abc import Sequence
-
 from dataclasses import dataclass
 
 import numpy as np
