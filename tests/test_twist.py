@@ -159,6 +159,41 @@ def test_joint_fit_uses_each_depths_own_precision(rng):
     assert abs(np.mean(errors["own sigma"])) < 0.1
 
 
+def test_the_joint_fit_puts_each_end_between_its_two_depth_measurements(rng):
+    """Each flow's point is measured twice along the rays, at the start and at the end; the fit's end depths
+    (``end_depth_m``) combine the two, so they are nearer the truth than the measured ends: by 1 / sqrt(2) for two
+    raw depths, by sqrt(q / (1 + q)) when the start's variance is q times the end's."""
+    pts, _, axis_pt = limb_surface(n=250, seed=4)
+    true_end = _turned_and_moved(pts, axis_pt, 5.0, rng)
+    ratios = {}
+    for q in (1.0, 0.25):
+        start = _along_ray_noise(pts, 0.002 * np.sqrt(q), rng)
+        end = _along_ray_noise(true_end, 0.002, rng)
+        fit = fit_twist(start, end, X_AXIS, JOINT, start_variance_ratio=np.full(len(pts), q))
+        true_depth = np.linalg.norm(true_end, axis=1)
+        fitted, measured = fit.end_depth_m[fit.inliers], np.linalg.norm(end, axis=1)[fit.inliers]
+        ratios[q] = _rmse(fitted - true_depth[fit.inliers]) / _rmse(measured - true_depth[fit.inliers])
+    assert ratios[1.0] == pytest.approx(np.sqrt(0.5), abs=0.06)  # measured: 0.686
+    assert ratios[0.25] == pytest.approx(np.sqrt(0.2), abs=0.06)  # measured: 0.455
+
+
+def test_a_start_depth_known_to_be_better_weighs_more(rng):
+    """Starts whose depths were averaged over earlier frames (variance q = 0.25 of a raw depth's): told so, the
+    fit is more precise than when it takes them for raw depths, and reads no bias."""
+    q = 0.25
+    pts, _, axis_pt = limb_surface(n=250, seed=5)
+    errors = {"told": [], "not told": []}
+    for trial in range(16):
+        theta = 6.0 if trial % 2 else -6.0
+        end = _along_ray_noise(_turned_and_moved(pts, axis_pt, theta, rng), 0.003, rng)
+        start = _along_ray_noise(pts, 0.003 * np.sqrt(q), rng)
+        for name, ratio in (("told", np.full(len(pts), q)), ("not told", None)):
+            fit = fit_twist(start, end, X_AXIS, JOINT, start_variance_ratio=ratio)
+            errors[name].append((np.degrees(fit.rate_rad) - theta) * np.sign(theta))
+    assert _rmse(errors["told"]) < 0.95 * _rmse(errors["not told"])  # measured: 0.091 against 0.103 deg
+    assert abs(np.mean(errors["told"])) < 0.1
+
+
 def test_the_automatic_depth_weight_is_the_median_of_the_recent_fits_own(rng):
     """One fit's depth weight from its residuals scatters by 2-3x between frames, and on a coarse print the gain
     followed it (1.026 / 1.019 with a weight per fit, 1.012 / 1.017 pooled over 30 fits; docs/history.md). With
@@ -317,6 +352,27 @@ def test_twist_settings_left_to_the_sensor():
         TwistConfig(keyframe_max_deg=-5)
     with pytest.raises(Exception, match="twist.depth_weight_fits"):
         TwistConfig(depth_weight_fits=0)
+    with pytest.raises(Exception, match="twist.depth_memory_frames"):
+        TwistConfig(depth_memory_frames=-1)
+
+
+def test_a_start_takes_the_depth_correction_of_the_last_fits_ends_nearby(short_recording):
+    """The fit into a frame says how far along its ray each end lies from its measured depth; the next frame's
+    starts, sampled anew in that frame, take the correction of the ends within a few millimetres (they share most
+    of their depth error) and the lower variance with it. A start with no end nearby stays a raw depth."""
+    from twistcap.twist.tracker import LinkTwist, _DepthMemory
+
+    config = load_session_config(short_recording / "markers.toml")
+    link = LinkTwist(config.link[0], config, open_recording(short_recording).camera)
+    ends = np.array([[0.0, 0.0, 1.0], [0.004, 0.0, 1.0]])
+    link._depth_memory[7] = _DepthMemory(ends, np.array([0.002, 0.002]), np.array([0.5, 0.5]))
+    starts = np.array([[0.002, 0.001, 1.0], [0.2, 0.0, 1.0]])
+    moved, variance = link._remembered_depths(7, starts)
+    assert np.linalg.norm(moved[0]) - np.linalg.norm(starts[0]) == pytest.approx(0.002, abs=1e-9)
+    assert np.cross(moved[0], starts[0]) == pytest.approx(np.zeros(3), abs=1e-12)  # along its own ray
+    assert variance[0] == pytest.approx(0.5)
+    assert np.array_equal(moved[1], starts[1]) and variance[1] == 1.0
+    assert link._remembered_depths(8, starts)[1] is None  # no memory of that frame
 
 
 @pytest.fixture(scope="module")
@@ -393,7 +449,9 @@ def test_run_without_twist_links_is_an_error(marker_recording, tmp_path, capsys)
 @pytest.mark.slow
 def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
     """Arms that swing and bend without twisting (2 s): frame-to-frame increments add their errors up as a
-    random walk; fused with matches against a kept keyframe they do not."""
+    random walk; fused with matches against a kept keyframe they do not. The depth memory is off in both runs: it
+    steadies the frame-to-frame increments too (4.1 deg here with it, keyframes 3.9), and this is the keyframes'
+    test."""
     from tests.conftest import make_recording
     from twistcap.evaluation import score_twist
 
@@ -401,6 +459,7 @@ def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
     truth = SynthTruth(path)
     drift = {}
     for name, overrides in (("keyframes", {}), ("frame to frame", {"twist.keyframe_max_deg": 0})):
+        overrides["twist.depth_memory_frames"] = 0
         run(open_recording(path), load_session_config(path / "markers.toml", **overrides), tmp_path / name)
         drift[name] = sum(s["max_abs_twist_deg"] for s in score_twist(tmp_path / name, truth).values())
     # measured: 4.5 deg (both forearms' largest |twist| added) against 7.9

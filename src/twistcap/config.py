@@ -249,6 +249,8 @@ class TwistConfig:
     #                     the start depths as unknowns and the depths weighted (twist.estimate); auto: joint
     depth_weight: float = -1.0  # joint: weight of depths against image positions; < 0: from the residuals
     depth_weight_fits: int = 30  # ... of this link's last this many fits (the median; 1: each fit its own)
+    depth_memory_frames: int = 4  # joint: a start's depth also from the previous frames (the last fit's ends,
+    #                     carried to the start pixels), its noise averaged over up to this many frames; 0: off
     predict_twist: bool = True  # search around points turned by the last measured rate (failed: other turns)
     frame_gap: int = 1  # > 1: match frame t also against t-k and average, in place of the keyframes
     keyframe_max_deg: float = 15.0  # match frame t also against a kept keyframe and fuse the two by their
@@ -279,6 +281,8 @@ class TwistConfig:
             raise InputError(f"twist.frame_gap: at most 10, got {self.frame_gap}")
         if not 1 <= self.depth_weight_fits <= 1000:
             raise InputError(f"twist.depth_weight_fits: must be from 1 to 1000, got {self.depth_weight_fits}")
+        if not 0 <= self.depth_memory_frames <= 100:
+            raise InputError(f"twist.depth_memory_frames: must be from 0 (off) to 100, got {self.depth_memory_frames}")
         if not 0 < self.limb_radius_m[0] < self.limb_radius_m[1]:
             raise InputError(f"twist.limb_radius_m: need 0 < min < max, got {list(self.limb_radius_m)}")
         if not 0 <= self.keyframe_max_deg <= 90:

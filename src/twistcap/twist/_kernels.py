@@ -102,7 +102,8 @@ def joint_iterations(d, s, s_meas, R, t, end, B, ws, inliers, axis, centre, xi, 
     """The joint fit's Gauss-Newton iterations (:func:`twistcap.twist.estimate.refine_joint`): ``iterations``
     steps for (rotation, translation[, slope]) (``k`` = 6 or 7 unknowns), each flow's s_i updated alongside,
     the inliers re-selected from the residuals after each step; a last pass only re-selects them. ``H`` holds
-    the normal matrix of the last step taken. Returns (R, t, inliers, gamma, solved)."""
+    the normal matrix of the last step taken. Returns (R, t, inliers, gamma, solved, s), s the fitted distances
+    along the start rays."""
     n = d.shape[0]
     s = s.copy()
     inliers = inliers.copy()
@@ -142,7 +143,7 @@ def joint_iterations(d, s, s_meas, R, t, end, B, ws, inliers, axis, centre, xi, 
         t = t + delta[3:6]
         if k == 7:
             gamma += delta[6]
-    return R, t, inliers, gamma, solved
+    return R, t, inliers, gamma, solved, s
 
 
 @njit(cache=True, nogil=True)

@@ -43,6 +43,7 @@ class TwistFit:
     mean_fraction: float = float("nan")
     inliers: np.ndarray | None = None  # (N,) bool over the flows given
     depth_weight: float = float("nan")  # joint fit: sigma_across / sigma_depth measured on this fit's residuals
+    end_depth_m: np.ndarray | None = None  # joint fit: (N,) each end's distance along its ray as the fit puts it
 
 
 _NO_FIT = TwistFit(float("nan"), float("nan"), 0, 0.0, np.eye(3), np.zeros(3))
@@ -110,7 +111,8 @@ def robust_rigid(start: np.ndarray, end: np.ndarray, triples: np.ndarray, probe:
 def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=None, *,
               start_sigma: np.ndarray | None = None, end_sigma: np.ndarray | None = None,
               profile: tuple[np.ndarray, np.ndarray] | None = None,
-              recent_depth_weights: Sequence[float] = ()) -> TwistFit:
+              recent_depth_weights: Sequence[float] = (),
+              start_variance_ratio: np.ndarray | None = None) -> TwistFit:
     """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
 
     RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
@@ -121,7 +123,8 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     ``profile`` = (a point on the limb's axis (3,), each start's fraction along the link (N,)): the joint fit then
     also lets the twist vary linearly along the axis (``slope_rad``). ``recent_depth_weights``: the depth weights
     that recent fits' residuals gave (``TwistFit.depth_weight``), pooled with this fit's own where
-    ``config.depth_weight`` is automatic (:func:`refine_joint`).
+    ``config.depth_weight`` is automatic (:func:`refine_joint`). ``start_variance_ratio`` (N,): each start depth's
+    variance against a raw depth's (1; less where earlier frames were fused in, :mod:`twistcap.twist.tracker`).
     """
     n = len(start)
     if n < config.min_flows:
@@ -133,17 +136,18 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     R, t, inliers = robust_rigid_kernel(start, end, triples, probe, 1.5 * config.inlier_m, config.inlier_m,
                                         config.inlier_sigma, config.min_flows)
     slope = slope_err = mean_fraction = measured_w = float("nan")
+    end_depth = None
     if config.fit_space == "joint":
-        R, t, inliers, stderr, slope, slope_err, mean_fraction, measured_w = refine_joint(
+        R, t, inliers, stderr, slope, slope_err, mean_fraction, measured_w, end_depth = refine_joint(
             start, end, R, t, inliers, axis, config, start_sigma=start_sigma, end_sigma=end_sigma, profile=profile,
-            recent_depth_weights=recent_depth_weights)
+            recent_depth_weights=recent_depth_weights, start_variance_ratio=start_variance_ratio)
     else:
         stderr = _twist_stderr(start[inliers], end[inliers], R, t, axis)
         if profile is not None:
             mean_fraction = float(np.mean(profile[1][inliers]))
     rate = swing_twist_angle(R, axis)
     return TwistFit(rate, stderr, int(inliers.sum()), float(inliers.mean()), R, t, slope, slope_err, mean_fraction,
-                    inliers, measured_w)
+                    inliers, measured_w, end_depth)
 
 
 def _across_basis(ray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -161,13 +165,15 @@ def _skew_minus(P: np.ndarray) -> np.ndarray:
     return S
 
 
-def _depth_weight(e: np.ndarray, ray: np.ndarray, a: np.ndarray, b: np.ndarray, inliers: np.ndarray) -> float:
-    """sigma_across / sigma_depth from the 3D fit's residuals ``e`` (N, 3): medians of the components across
-    and along the end rays; the along component holds two depth errors (start and end), hence sqrt(2)."""
+def _depth_weight(e: np.ndarray, ray: np.ndarray, a: np.ndarray, b: np.ndarray, inliers: np.ndarray,
+                  start_ratio: float = 1.0) -> float:
+    """sigma_across / sigma_depth of a raw depth from the 3D fit's residuals ``e`` (N, 3): medians of the
+    components across and along the end rays; the along component holds two depth errors (start and end, the
+    start's variance ``start_ratio`` times a raw depth's), hence sqrt(1 + start_ratio)."""
     e, ray, a, b = e[inliers], ray[inliers], a[inliers], b[inliers]
     along = np.median(np.abs(np.sum(e * ray, axis=1)))
     across = np.median(np.abs(np.concatenate([np.sum(e * a, axis=1), np.sum(e * b, axis=1)])))
-    return float(np.clip(np.sqrt(2.0) * across / max(along, 1e-9), 0.05, 1.0))
+    return float(np.clip(np.sqrt(1.0 + start_ratio) * across / max(along, 1e-9), 0.05, 1.0))
 
 
 def _relative_precision(sigma: np.ndarray | None, n: int) -> np.ndarray:
@@ -181,7 +187,7 @@ def _relative_precision(sigma: np.ndarray | None, n: int) -> np.ndarray:
 def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarray, inliers: np.ndarray,
                  axis: np.ndarray, config, iterations: int = 5, *, start_sigma: np.ndarray | None = None,
                  end_sigma: np.ndarray | None = None, profile: tuple[np.ndarray, np.ndarray] | None = None,
-                 recent_depth_weights: Sequence[float] = ()):
+                 recent_depth_weights: Sequence[float] = (), start_variance_ratio: np.ndarray | None = None):
     """Maximum-likelihood rigid motion with each flow's start depth as an unknown (two-view bundle adjustment).
 
     The start pixel's viewing ray is exact (it is where the invisible marker was sampled); its depth and the
@@ -203,20 +209,24 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     fit's estimate from its residuals scatters by 2-3x between frames, and a weight fitted per fit moved the gain
     with the sleeve's print (docs/history.md, 2026-12-17 (evening)).
 
+    ``start_variance_ratio`` q_i (N,): a start depth's variance against a raw depth's (the end's); its weight is
+    then w / sqrt(q_i), and w is measured for a raw depth.
+
     Returns (R, t, inliers, twist standard error, slope, slope standard error, mean fraction of the inliers, the
-    w this fit's residuals give).
+    w this fit's residuals give, each end's distance along its ray as the fit puts it (N,)).
     """
     d = start / np.linalg.norm(start, axis=1, keepdims=True)  # start rays
     s = np.linalg.norm(start, axis=1)  # distances along them: the per-flow unknowns
     s_meas = s.copy()
     ray = end / np.linalg.norm(end, axis=1, keepdims=True)
     a, b = _across_basis(ray)
-    measured_w = _depth_weight(start @ R.T + t - end, ray, a, b, inliers)
+    n = len(start)
+    q = np.ones(n) if start_variance_ratio is None else np.asarray(start_variance_ratio, dtype=np.float64)
+    measured_w = _depth_weight(start @ R.T + t - end, ray, a, b, inliers, float(np.median(q[inliers])))
     w = float(config.depth_weight)
     if w < 0:
         w = float(np.median([measured_w, *recent_depth_weights]))
-    n = len(start)
-    ws = w * _relative_precision(start_sigma, n)  # per-flow depth weights
+    ws = w * _relative_precision(start_sigma, n) / np.sqrt(q)  # per-flow depth weights
     we = w * _relative_precision(end_sigma, n)
     B = np.ascontiguousarray(np.stack([a, b, we[:, None] * ray], axis=1))  # (N, 3, 3) residual directions, end
     end = np.ascontiguousarray(end, dtype=np.float64)
@@ -232,7 +242,7 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
     r, Jtg, gtr, gg = np.zeros((n, 4)), np.zeros((n, 7)), np.zeros(n), np.zeros(n)
     # Four residuals per flow (metres): start depth (weighted), end across its ray (2), end depth (weighted);
     # the normal equations for (rotation, translation[, slope]) with each flow's own s_i eliminated (Schur).
-    R, t, inliers, gamma, solved = joint_iterations_kernel(
+    R, t, inliers, gamma, solved, s_fit = joint_iterations_kernel(
         d, s, s_meas, np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(t, dtype=np.float64), end, B,
         np.ascontiguousarray(ws, dtype=np.float64), np.ascontiguousarray(inliers), axis, centre, xi, k, iterations,
         float(config.inlier_m), float(config.inlier_sigma), int(config.min_flows), H, rhs, r, Jtg, gtr, gg)
@@ -246,7 +256,11 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
                 slope_err = float(np.sqrt(max(cov[6, 6], 0.0)))
         except np.linalg.LinAlgError:
             pass
-    return R, t, inliers, stderr, (gamma if k == 7 else float("nan")), slope_err, mean_fraction, measured_w
+    turn = axis_angle_matrix(np.broadcast_to(axis, (n, 3)), gamma * xi)  # the fitted starts, moved to the end
+    fitted = (np.einsum("nij,nj->ni", turn, s_fit[:, None] * d - centre) + centre) @ R.T + t
+    end_depth = np.sum(fitted * ray, axis=1)
+    return (R, t, inliers, stderr, (gamma if k == 7 else float("nan")), slope_err, mean_fraction, measured_w,
+            end_depth)
 
 
 def normal_equations(d, s, s_meas, R, t, end, B, ws, inliers, axis=None, centre=None, xi=None, gamma=0.0):

@@ -19,6 +19,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..config import LinkSpec, SessionConfig
 from ..flow import hch_flow, sample_markers, surface_normals
@@ -34,6 +35,7 @@ PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb
 PROFILE_PRIOR_FADE_S = 2.0  # the profile's rigid prior fades with this time constant
 PROFILE_SIGNIFICANCE = (3.0, 6.0)  # the pooled profile slope in standard errors: none below, all from the second
 SEARCHED_FAILURES = 2  # failed matches in a row searched at +-10 and +-20 deg/frame too (later ones: no turn only)
+DEPTH_MEMORY_RADIUS_M = 0.006  # a start takes the depth correction of the last fit's ends within this distance
 
 
 @dataclass(frozen=True, eq=False)
@@ -250,6 +252,17 @@ class _Match:
     distal_rad: float  # the fit's twist carried to the ``to`` end by the profile
     motion: np.ndarray  # (4, 4) the link's motion from its markers
     axis: np.ndarray
+    start_variance: np.ndarray | None = None  # (valid flows,) the starts' depth variance against a raw depth's
+
+
+@dataclass(frozen=True)
+class _DepthMemory:
+    """What a fit said about the depths of one frame: its ends (M, 3) as measured, how far along its ray the fit
+    put each end from its measured depth (M,), and the variance of that fitted depth against a raw depth's (M,)."""
+
+    points: np.ndarray
+    correction: np.ndarray
+    variance: np.ndarray
 
 
 class LinkTwist:
@@ -272,6 +285,7 @@ class LinkTwist:
         self._samples: dict[int, _Sample] = {}  # frame number -> the link's invisible markers there
         # the depth weights that recent fits' residuals gave (the sensor's and the scene's, kept across losses)
         self._depth_weights: deque[float] = deque(maxlen=self.config.depth_weight_fits - 1)
+        self._depth_memory: dict[int, _DepthMemory] = {}  # frame number -> what the fit into it said of its depths
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
@@ -327,12 +341,46 @@ class LinkTwist:
         profile = None
         if self.config.profile == "linear" and v.any():
             profile = (centre, _fractions(flow.start[v], A0, B0, sample.axis))
-        fit = fit_twist(flow.start[v], flow.end[v], sample.axis, self.config, **_depth_sigmas(flow), profile=profile,
-                        recent_depth_weights=tuple(self._depth_weights))
+        start, variance = self._remembered_depths(a.ff.index, flow.start[v])
+        fit = fit_twist(start, flow.end[v], sample.axis, self.config, **_depth_sigmas(flow), profile=profile,
+                        recent_depth_weights=tuple(self._depth_weights), start_variance_ratio=variance)
         if math.isfinite(fit.depth_weight):
             self._depth_weights.append(fit.depth_weight)
         distal = self.limb.distal(fit.rate_rad, fit.mean_fraction)
-        return _Match(flow, fit, distal, T, sample.axis)
+        return _Match(flow, fit, distal, T, sample.axis, variance)
+
+    def _remembered_depths(self, index: int, start: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The starts (N, 3) in frame ``index`` moved along their rays by the depth correction that the fit into
+        that frame found for its ends nearby (Gaussian-weighted over DEPTH_MEMORY_RADIUS_M), and each start's
+        depth variance against a raw depth's (None: no memory of that frame). Neighbouring starts and ends share
+        most of their depth error (their plane fits overlap, and a window-matching sensor correlates its errors),
+        so the correction carries the earlier frames' depths over to pixels the fit did not see."""
+        memory = self._depth_memory.get(index)
+        if memory is None or not len(start):
+            return start, None
+        dist, idx = cKDTree(memory.points).query(start, k=4, distance_upper_bound=DEPTH_MEMORY_RADIUS_M)
+        weight = np.where(np.isfinite(dist), np.exp(-2.0 * (dist / DEPTH_MEMORY_RADIUS_M) ** 2), 0.0)
+        idx = np.minimum(idx, len(memory.points) - 1)
+        total = weight.sum(axis=1)
+        near = total > 0
+        safe = np.where(near, total, 1.0)
+        correction = np.where(near, (weight * memory.correction[idx]).sum(axis=1) / safe, 0.0)
+        variance = np.where(near, (weight * memory.variance[idx]).sum(axis=1) / safe, 1.0)
+        return start * (1.0 + correction / np.linalg.norm(start, axis=1))[:, None], variance
+
+    def _remember_depths(self, index: int, match: _Match) -> None:
+        """Keep what the fit into frame ``index`` said of its ends' depths: each inlier's fitted depth combines its
+        start's (variance q) and its end's (1), so its variance is q / (1 + q), floored at 1 / depth_memory_frames
+        (the motion carried over is not exact either)."""
+        fit = match.fit
+        if self.config.depth_memory_frames <= 0 or fit.end_depth_m is None or fit.inliers is None:
+            return
+        end = match.flow.end[match.flow.valid][fit.inliers]
+        q = np.ones(len(match.flow.start[match.flow.valid])) if match.start_variance is None else match.start_variance
+        q = q[fit.inliers]
+        self._depth_memory[index] = _DepthMemory(
+            end, fit.end_depth_m[fit.inliers] - np.linalg.norm(end, axis=1),
+            np.maximum(q / (1.0 + q), 1.0 / self.config.depth_memory_frames))
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
         """Estimate the twist increment from the previous frame given to :meth:`update` to this one."""
@@ -367,6 +415,8 @@ class LinkTwist:
         if not np.isfinite(match.fit.rate_rad):
             match = self._search_turns(prev, ff, ends, predicted, match, wide=self.failures < SEARCHED_FAILURES)
         self.failures = 0 if np.isfinite(match.fit.rate_rad) else self.failures + 1
+        if np.isfinite(match.fit.rate_rad):
+            self._remember_depths(ff.index, match)
         key_matched = True
         if c.method == "vote":
             rate, stderr, n_used, conf = self._vote(match.flow, match.motion, prev.ends)
@@ -389,6 +439,9 @@ class LinkTwist:
         current.twist = self.twist
         if c.keyframe_max_deg > 0 and c.frame_gap <= 1 and c.method == "fit":
             self._renew_keyframe(current, key_matched)
+        keep = {ff.index} | ({self.keyframe.ff.index} if self.keyframe is not None else set())
+        for index in [i for i in self._depth_memory if i not in keep]:
+            del self._depth_memory[index]
         x1 = normalize(ends[1] - ends[0])
         turn = rate if np.isfinite(rate) else 0.0
         self.palm = axis_angle_matrix(x1, turn) @ minimal_rotation(x0, x1) @ self.palm
