@@ -180,7 +180,8 @@ def test_run_through_stereo_uses_the_joint_fit_and_measures_twist(stereo_recordi
         session = run(open_recording(stereo_recording), config, tmp_path / name).session
         if not overrides:
             assert session["twist_for_sensor"] == {"sensor": "stereo", "fit_space": "joint", "frame_gap": 1,
-                                                   "keyframe_max_deg": 15.0, "limb_filter": "off",
+                                                   "keyframe_max_deg": 15.0, "depth_memory_frames": 4,
+                                                   "limb_filter": "off",
                                                    "axis": "markers", "lk_mask": "surface", "lk_fb_average": False}
         scores = score_twist(tmp_path / name, truth)
         assert all(s["estimated_fraction"] > 0.8 for s in scores.values())

@@ -111,6 +111,7 @@ class Pipeline:
         return {"twist_method": self.config.twist.method,
                 "twist_for_sensor": {"sensor": "stereo" if stereo else "rgbd", "fit_space": c.fit_space,
                                      "frame_gap": c.frame_gap, "keyframe_max_deg": c.keyframe_max_deg,
+                                     "depth_memory_frames": c.depth_memory_frames,
                                      "limb_filter": c.limb_filter, "axis": c.axis,
                                      "lk_mask": self.config.flow.lk_mask_for(stereo),
                                      "lk_fb_average": self.config.flow.lk_fb_average_for(stereo)}}
