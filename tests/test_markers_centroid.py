@@ -139,3 +139,24 @@ def test_a_partly_hidden_marker_is_centred_on_its_outline_not_on_its_pixels():
     assert hidden_disc_centre(rows, cols, points, 9.0, 1.5, 0.02) is None
     points, rows, cols = _disc_scene(centre, 9.0, occluder_u=49)
     assert hidden_disc_centre(rows, cols, points, 9.0, 1.5, 0.02) is None
+
+
+def test_the_centre_on_its_ray_is_not_pulled_towards_the_camera_by_depth_noise():
+    """A sphere's distance along its centre's ray, fitted to a cap whose depths are noisy along the pixels' rays
+    (sigma 4.9 mm: the synthetic sensor's at 1.8 m). Fitted as the distance of each point to the sphere's surface,
+    the noise (squared, wherever the surface is oblique to the ray) pulled the centre towards the camera, by 1.0 mm
+    here; each point's residual along its own ray is unbiased."""
+    from twistcap.markers.centroid import depth_on_ray
+
+    rng = np.random.default_rng(3)
+    centre = np.array([0.06, -0.03, 1.8])
+    ray = centre / np.linalg.norm(centre)
+    pts = sphere_pixels(centre, 0.02)
+    sigma = 0.0015 * 1.8 ** 2
+    errors = []
+    for _ in range(200):
+        noisy = pts * (1 + sigma * rng.standard_normal(len(pts)) / np.linalg.norm(pts, axis=1))[:, None]
+        errors.append(depth_on_ray(noisy, ray, 0.02, float(centre @ ray) - 0.013) - np.linalg.norm(centre))
+    errors = np.array(errors)
+    assert abs(errors.mean()) < 0.15e-3  # measured: -0.002 mm (the surface distance's fit: -1.01)
+    assert errors.std() < 1.5e-3  # measured: 0.55 mm (0.54)

@@ -97,28 +97,45 @@ def marker_position(points: np.ndarray, *, radius_m: float | None = None, outlie
 def depth_on_ray(points: np.ndarray, ray: np.ndarray, radius: float, initial: float, *, iterations: int = 4,
                  outlier_m: float = 0.03) -> float:
     """Distance t along the unit viewing ``ray`` (3,) of the centre of the sphere of ``radius`` that best fits the
-    (N, 3) ``points`` when the centre is constrained to that ray (Gauss-Newton on |p - t ray| - R from
-    ``initial``). NaN without valid points.
+    (N, 3) ``points`` when the centre is constrained to that ray (Gauss-Newton from ``initial``). NaN without
+    valid points.
 
     The ray through the blob's image centroid is where a sphere's centre is (its image is centred on the centre's
     projection to within (R/Z)^2), and that centroid comes from the colours, not from the depths. A free sphere
     fit moves its centre sideways with the depth noise across the cap: a window-matching sensor's correlated
     noise tilts the whole cap, and the free fit's error was 1.5-2.6 mm across the ray against 1.0-1.9 mm along it
-    on the synthetic markers at 1.2-1.5 m."""
+    on the synthetic markers at 1.2-1.5 m.
+
+    Each point's residual is taken along its own viewing ray, where a depth sensor's error lies: its measured
+    range against the range at which that ray meets the sphere. The distance to the sphere's surface, |p - c| - R,
+    grows with the square of a depth error wherever the surface is oblique to the ray, whichever the error's sign,
+    so a fit of it pulled the centre towards the camera (0.1-0.25 mm at 1.2-1.45 m, 0.3-0.7 mm at 1.8 m on the
+    synthetic markers; 1.0 mm on a cap with 4.9 mm of independent noise, tests/test_markers_centroid.py). Rays
+    that pass the centre farther than 0.8 R (the rim, where the range changes fastest with t) are left out; with
+    fewer than three others the surface distance is fitted instead."""
     pts = robust_points(points, outlier_m)
     if len(pts) == 0:
         return float("nan")
+    rng = np.sqrt((pts * pts).sum(axis=1))
+    cos = (pts @ ray) / rng  # each point's ray against the centre's
+    sin2 = np.maximum(1.0 - cos * cos, 0.0)
     t = float(initial)
     for _ in range(iterations):
-        d = pts - t * ray
-        dist = np.sqrt((d * d).sum(axis=1))
-        np.maximum(dist, 1e-9, out=dist)
-        r = dist - radius
-        j = -(d @ ray) / dist  # d(dist)/dt
+        disc = radius * radius - t * t * sin2  # > 0 where the ray meets the sphere
+        use = disc > (0.6 * radius) ** 2  # within 0.8 R of the centre
+        if use.sum() >= 3:
+            root = np.sqrt(disc[use])
+            r = rng[use] - (t * cos[use] - root)  # measured range minus the near intersection's
+            j = cos[use] + t * sin2[use] / root  # d(range)/dt
+        else:
+            d = pts - t * ray
+            dist = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-9)
+            r = radius - dist
+            j = (d @ ray) / dist
         jj = float(j @ j)
         if jj <= 0:
             break
-        step = -float(j @ r) / jj
+        step = float(j @ r) / jj
         t += step
         if abs(step) < 1e-7:
             break
