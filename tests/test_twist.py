@@ -360,12 +360,14 @@ def test_a_start_takes_the_depth_correction_of_the_last_fits_ends_nearby(short_r
     """The fit into a frame says how far along its ray each end lies from its measured depth; the next frame's
     starts, sampled anew in that frame, take the correction of the ends within a few millimetres (they share most
     of their depth error) and the lower variance with it. A start with no end nearby stays a raw depth."""
+    from scipy.spatial import cKDTree
+
     from twistcap.twist.tracker import LinkTwist, _DepthMemory
 
     config = load_session_config(short_recording / "markers.toml")
     link = LinkTwist(config.link[0], config, open_recording(short_recording).camera)
     ends = np.array([[0.0, 0.0, 1.0], [0.004, 0.0, 1.0]])
-    link._depth_memory[7] = _DepthMemory(ends, np.array([0.002, 0.002]), np.array([0.5, 0.5]))
+    link._depth_memory[7] = _DepthMemory(cKDTree(ends), np.array([0.002, 0.002]), np.array([0.5, 0.5]))
     starts = np.array([[0.002, 0.001, 1.0], [0.2, 0.0, 1.0]])
     moved, variance = link._remembered_depths(7, starts)
     assert np.linalg.norm(moved[0]) - np.linalg.norm(starts[0]) == pytest.approx(0.002, abs=1e-9)

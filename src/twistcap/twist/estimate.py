@@ -256,8 +256,11 @@ def refine_joint(start: np.ndarray, end: np.ndarray, R: np.ndarray, t: np.ndarra
                 slope_err = float(np.sqrt(max(cov[6, 6], 0.0)))
         except np.linalg.LinAlgError:
             pass
-    turn = axis_angle_matrix(np.broadcast_to(axis, (n, 3)), gamma * xi)  # the fitted starts, moved to the end
-    fitted = (np.einsum("nij,nj->ni", turn, s_fit[:, None] * d - centre) + centre) @ R.T + t
+    fitted = s_fit[:, None] * d  # the fitted starts (turned by the profile, if fitted), moved to the end
+    if k == 7:
+        turn = axis_angle_matrix(np.broadcast_to(axis, (n, 3)), gamma * xi)
+        fitted = np.einsum("nij,nj->ni", turn, fitted - centre) + centre
+    fitted = fitted @ R.T + t
     end_depth = np.sum(fitted * ray, axis=1)
     return (R, t, inliers, stderr, (gamma if k == 7 else float("nan")), slope_err, mean_fraction, measured_w,
             end_depth)

@@ -257,10 +257,11 @@ class _Match:
 
 @dataclass(frozen=True)
 class _DepthMemory:
-    """What a fit said about the depths of one frame: its ends (M, 3) as measured, how far along its ray the fit
-    put each end from its measured depth (M,), and the variance of that fitted depth against a raw depth's (M,)."""
+    """What a fit said about the depths of one frame: its ends (M, 3) as measured (in a k-d tree, built once: the
+    keyframe's memory is asked every frame while it is kept), how far along its ray the fit put each end from its
+    measured depth (M,), and the variance of that fitted depth against a raw depth's (M,)."""
 
-    points: np.ndarray
+    points: cKDTree
     correction: np.ndarray
     variance: np.ndarray
 
@@ -358,9 +359,9 @@ class LinkTwist:
         memory = self._depth_memory.get(index)
         if memory is None or not len(start):
             return start, None
-        dist, idx = cKDTree(memory.points).query(start, k=4, distance_upper_bound=DEPTH_MEMORY_RADIUS_M)
+        dist, idx = memory.points.query(start, k=4, distance_upper_bound=DEPTH_MEMORY_RADIUS_M)
         weight = np.where(np.isfinite(dist), np.exp(-2.0 * (dist / DEPTH_MEMORY_RADIUS_M) ** 2), 0.0)
-        idx = np.minimum(idx, len(memory.points) - 1)
+        idx = np.minimum(idx, len(memory.correction) - 1)  # a missing neighbour's index: any, its weight is 0
         total = weight.sum(axis=1)
         near = total > 0
         safe = np.where(near, total, 1.0)
@@ -376,10 +377,10 @@ class LinkTwist:
         if self.config.depth_memory_frames <= 0 or fit.end_depth_m is None or fit.inliers is None:
             return
         end = match.flow.end[match.flow.valid][fit.inliers]
-        q = np.ones(len(match.flow.start[match.flow.valid])) if match.start_variance is None else match.start_variance
+        q = np.ones(len(fit.inliers)) if match.start_variance is None else match.start_variance
         q = q[fit.inliers]
         self._depth_memory[index] = _DepthMemory(
-            end, fit.end_depth_m[fit.inliers] - np.linalg.norm(end, axis=1),
+            cKDTree(end), fit.end_depth_m[fit.inliers] - np.linalg.norm(end, axis=1),
             np.maximum(q / (1.0 + q), 1.0 / self.config.depth_memory_frames))
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
