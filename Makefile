@@ -15,8 +15,10 @@ $(BIN)/.installed: pyproject.toml
 demo: $(BIN)/.installed
 	$(BIN)/twistcap demo $(DEMO)
 
+# The suite starts some thirty Python processes (test workers, CLI runs, Dask workers); with bytecode caching
+# switched off in the environment (PYTHONDONTWRITEBYTECODE) each would compile twistcap and the tests afresh.
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -n auto --dist worksteal
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q -n auto --dist worksteal
 
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/run_all.py

@@ -19,9 +19,12 @@ from pathlib import Path
 from _common import ROOT, SHARED, save, table, worktree
 
 
-def one_suite(src: Path, args: list[str]) -> tuple[float, str]:
-    """(wall seconds, pytest's last line) of one run of the suite in checkout ``src``."""
+def one_suite(src: Path, args: list[str], bytecode: bool) -> tuple[float, str]:
+    """(wall seconds, pytest's last line) of one run of the suite in checkout ``src``; ``bytecode``: with
+    bytecode caching on whatever the environment says (the current Makefile's `test` does that)."""
     env = {**os.environ, "PYTHONPATH": str(src / "src"), "TWISTCAP_SHARED_DATA": str(SHARED)}
+    if bytecode:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", *args], cwd=src,
                           env=env, capture_output=True, text=True)
@@ -38,14 +41,14 @@ def main() -> int:
     p.add_argument("--repeats", type=int, default=2)
     args = p.parse_args()
     base = worktree(args.baseline)
-    suites = {"current": (ROOT, ["-n", "auto", "--dist", "worksteal"]), "baseline": (base, [])}
-    for src, extra in suites.values():  # kernels compiled and scenes rendered into each tree's caches (not timed)
-        one_suite(src, extra)
+    suites = {"current": (ROOT, ["-n", "auto", "--dist", "worksteal"], True), "baseline": (base, [], False)}
+    for suite in suites.values():  # kernels compiled and scenes rendered into each tree's caches (not timed)
+        one_suite(*suite)
     walls: dict[str, list[float]] = {name: [] for name in suites}
     lines = {}
     for _ in range(args.repeats):
-        for name, (src, extra) in suites.items():
-            wall, lines[name] = one_suite(src, extra)
+        for name, suite in suites.items():
+            wall, lines[name] = one_suite(*suite)
             walls[name].append(wall)
     rows = [(name, " / ".join(f"{w:.1f}" for w in walls[name]), f"{statistics.median(walls[name]):.1f}", lines[name])
             for name in suites]
