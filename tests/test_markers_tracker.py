@@ -207,3 +207,68 @@ def test_bad_marker_config(tmp_path, body, message):
     with pytest.raises(InputError, match=message) as info:
         load_session_config(path)
     assert "markers.toml" in str(info.value)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_two_way_smoother_is_stiff_when_still_and_follows_a_swing(seed):
+    """A marker still for 2 s, then swung 8 cm towards the camera and back within half a second (60 fps), then
+    still again, with 2 mm of depth noise. One process noise for the whole track (the likeliest) gave 1.17 mm in
+    the still phases and 1.49 in the swing; each sample's own (a hidden Markov chain over the bank) 0.45 and 1.41."""
+    from twistcap.markers.smoothing import smooth_depths
+
+    t = np.arange(300)
+    truth = 1.5 + np.where((t >= 120) & (t < 150), 0.08 * np.sin(2 * np.pi * (t - 120) / 30.0) ** 2, 0.0)
+    z = truth + np.random.default_rng(seed).normal(0, 0.002, len(t))
+    error = smooth_depths(z) - truth
+    still, swing = (t < 100) | (t >= 170), (t >= 115) & (t < 155)
+    assert np.sqrt(np.mean(error[still] ** 2)) < 0.0007  # measured: 0.45-0.54 mm
+    assert np.sqrt(np.mean(error[swing] ** 2)) < 0.0018  # measured: 1.33-1.56 mm
+
+
+def test_a_hidden_marker_keeps_the_link_going_and_is_not_written(marker_recording, tmp_path, monkeypatch):
+    """A partly hidden marker whose outline cannot place its centre, with less than half of it showing, is
+    "hidden": its rough position (a free sphere fit to part of a cap, 10-14 mm off on the tennis serve's hidden
+    elbows against 1.9 mm for tracked ones) keeps its track and the twist link going, but markers.csv gives it no
+    coordinates. Here the right elbow is made to look so in frames 30-39."""
+    from twistcap.io.results import read_markers_csv, read_twist_csv
+    from twistcap.markers import tracker as marker_tracker
+    from twistcap.pipeline import run
+
+    real = marker_tracker.MarkerTracker._centred
+    current = {}
+
+    def centred(self, points, b, position, radius):
+        if current.get("frame") in range(30, 40) and b is current.get("elbow_blob"):
+            return b, False
+        return real(self, points, b, position, radius)
+
+    real_update = marker_tracker.MarkerTracker.update
+
+    def update(self, frame):
+        current["frame"] = frame.index
+        return real_update(self, frame)
+
+    real_assign = marker_tracker.MarkerTracker._assign_group
+
+    def assign(self, members, blobs):
+        pairs = list(real_assign(self, members, blobs))
+        for s, b in pairs:
+            if s.spec.name == "R_ELBOW":
+                current["elbow_blob"] = b
+        return pairs
+
+    monkeypatch.setattr(marker_tracker.MarkerTracker, "_centred", centred)
+    monkeypatch.setattr(marker_tracker.MarkerTracker, "update", update)
+    monkeypatch.setattr(marker_tracker.MarkerTracker, "_assign_group", assign)
+    monkeypatch.setattr(marker_tracker, "_MIN_SHOWING", 10.0)  # every blob "shows too little"
+    run(open_recording(marker_recording), load_session_config(marker_recording / "markers.toml"), tmp_path / "out")
+    frames, _, names, data = read_markers_csv(tmp_path / "out" / "markers.csv")
+    elbow = names.index("R_ELBOW")
+    hidden = (frames >= 30) & (frames < 40)
+    assert not data["tracked"][hidden, elbow].any() and data["tracked"][~hidden, elbow].all()
+    assert np.isnan(data["positions"][hidden, elbow]).all()
+    states = [r.split(",")[-1] for r in (tmp_path / "out" / "markers.csv").read_text().splitlines()
+              if ",R_ELBOW," in r]
+    assert states[30:40] == ["hidden"] * 10
+    twist = read_twist_csv(tmp_path / "out" / "twist.csv")["R_FOREARM"]
+    assert np.isfinite(twist["rate"][30:40]).all()  # the link's ends were still there

@@ -21,6 +21,10 @@ from collections import deque
 import numpy as np
 
 PROCESS_NOISES = 10.0 ** np.arange(-8.0, -2.5, 1.0)  # (m / frame^2)^2 per frame: the bank
+# The two-way smoother weighs its models sample by sample, so it can also hold models for what no filter that
+# picks one model at a time should follow (a real recording's fastest swings and glitches).
+SMOOTHER_PROCESS_NOISES = 10.0 ** np.arange(-8.0, -0.5, 1.0)
+MODEL_SWITCH_PROBABILITY = 0.002  # per sample: how often the two-way smoother's model may change
 MIN_SIGMA_M = 2e-4  # measurement noise floor (the track's own estimate can be near zero on noise-free data)
 
 
@@ -105,35 +109,72 @@ def _smooth_segment(z: np.ndarray, dt: np.ndarray) -> np.ndarray:
     if n < 4:
         return z.copy()
     r = measurement_variance(z)
-    K_models = len(PROCESS_NOISES)
-    xs = np.empty((n, K_models, 2))
-    Ps = np.empty((n, K_models, 2, 2))
-    xp = np.empty_like(xs)
-    Pp = np.empty_like(Ps)
-    x = np.tile([z[0], 0.0], (K_models, 1))
-    P = np.tile(np.diag([r, 1e-4]), (K_models, 1, 1))
-    score = np.zeros(K_models)
-    xs[0], Ps[0], xp[0], Pp[0] = x, P, x, P
+    bank = SMOOTHER_PROCESS_NOISES
+    # 1. The bank of filters, forward: how likely each process noise makes each sample (its innovation).
+    loglik = np.zeros((n, len(bank)))
+    x = np.tile([z[0], 0.0], (len(bank), 1))
+    P = np.tile(np.diag([r, 1e-4]), (len(bank), 1, 1))
     for k in range(1, n):
-        x, P = _predict(x, P, PROCESS_NOISES, dt[k])
-        xp[k], Pp[k] = x, P
+        x, P = _predict(x, P, bank, dt[k])
         S = P[:, 0, 0] + r
         v = z[k] - x[:, 0]
-        score -= 0.5 * (np.log(S) + v * v / S)
+        loglik[k] = -0.5 * (np.log(S) + v * v / S)
         gain = P[:, :, 0] / S[:, None]
         x = x + gain * v[:, None]
         P = P - gain[:, :, None] * P[:, None, 0, :]
+    # 2. Each sample's process noise: the bank's, weighed by the innovations before and after it, the model free
+    #    to change now and then (a hidden Markov chain over the bank). One process noise for a whole track is too
+    #    stiff for a serve's swing and too loose for the still phases around it.
+    q = np.exp(_model_posterior(loglik, MODEL_SWITCH_PROBABILITY) @ np.log(bank))
+    # 3. One filter with that process noise, smoothed back (Rauch-Tung-Striebel). Smoothing each model of the bank
+    #    and mixing the results would carry a swing back into the still frames before it through the stiff models.
+    xs, Ps = np.empty((n, 2)), np.empty((n, 2, 2))
+    xp, Pp = np.empty((n, 2)), np.empty((n, 2, 2))
+    x, P = np.array([z[0], 0.0]), np.diag([r, 1e-4])
+    xs[0], Ps[0], xp[0], Pp[0] = x, P, x, P
+    for k in range(1, n):
+        xk, Pk = _predict(x[None], P[None], q[k:k + 1], dt[k])
+        x, P = xk[0], Pk[0]
+        xp[k], Pp[k] = x, P
+        gain = P[:, 0] / (P[0, 0] + r)
+        x = x + gain * (z[k] - x[0])
+        P = P - gain[:, None] * P[0][None, :]
         xs[k], Ps[k] = x, P
-    m = int(np.argmax(score))  # the likeliest process noise over the whole track
     out = np.empty(n)
-    state = xs[-1, m]
+    state = xs[-1]
     out[-1] = state[0]
     for k in range(n - 2, -1, -1):
         F = np.array([[1.0, dt[k + 1]], [0.0, 1.0]])
-        C = Ps[k, m] @ F.T @ np.linalg.inv(Pp[k + 1, m])
-        state = xs[k, m] + C @ (state - xp[k + 1, m])
+        C = Ps[k] @ F.T @ np.linalg.inv(Pp[k + 1])
+        state = xs[k] + C @ (state - xp[k + 1])
         out[k] = state[0]
     return out
+
+
+def _model_posterior(loglik: np.ndarray, switch: float) -> np.ndarray:
+    """Posterior (T, K) of each of K models at each sample, given each model's log-likelihood of each sample
+    (T, K), when the model changes to any other with probability ``switch`` per sample (forward-backward)."""
+    n, k = loglik.shape
+    log_stay, log_move = math.log1p(-switch), math.log(switch / max(k - 1, 1))
+    transition = np.full((k, k), log_move)
+    np.fill_diagonal(transition, log_stay)
+
+    def step(log_p: np.ndarray) -> np.ndarray:  # log of sum_j p_j T_ji, stably
+        m = log_p.max()
+        return m + np.log(np.exp(log_p - m) @ np.exp(transition))
+
+    forward = np.empty((n, k))
+    forward[0] = loglik[0] - math.log(k)
+    for t in range(1, n):
+        forward[t] = loglik[t] + step(forward[t - 1])
+        forward[t] -= forward[t].max()
+    backward = np.zeros((n, k))
+    for t in range(n - 2, -1, -1):
+        backward[t] = step(backward[t + 1] + loglik[t + 1])
+        backward[t] -= backward[t].max()
+    log_post = forward + backward
+    post = np.exp(log_post - log_post.max(axis=1, keepdims=True))
+    return post / post.sum(axis=1, keepdims=True)
 
 
 def smooth_trajectories(positions: np.ndarray, times_s: np.ndarray | None = None, fps: float | None = None

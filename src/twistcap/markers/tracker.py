@@ -27,7 +27,10 @@ from .hsv import adapt_center, adapted_bounds, range_center, threshold
 
 _NAN3 = np.full(3, np.nan)
 _NAN2 = np.full(2, np.nan)
-_SLIVER = 0.05  # of a marker's disc: less showing, and no centre from its outline, and it counts as lost
+# Of a marker's disc: a partly hidden blob showing less, whose outline cannot place the centre either, is "hidden":
+# the points of a part of a cap fix its centre only to a few millimetres (enough to follow it, not to report it).
+_MIN_SHOWING = 0.5
+_SLIVER = 0.05  # of a marker's disc: less showing, with no centre from its outline, and it counts as lost
 
 
 @dataclass
@@ -300,6 +303,7 @@ class MarkerTracker:
         for s in self.states:
             b = found.get(id(s))
             position = None
+            hidden = False
             if b is not None:
                 if self.stereo_q is not None and frame.right is not None:
                     position = self._triangulate(frame, s, b)
@@ -311,6 +315,8 @@ class MarkerTracker:
                             position = self._on_centroid_ray(points, b, position, radius)
                         elif b.area < _SLIVER * self._disc_area(position, radius):
                             position = None  # a sliver of a marker, its centre unknown: lost, not guessed
+                        else:  # its centre from a free sphere fit: good enough to follow, not always to report
+                            hidden = b.area < _MIN_SHOWING * self._disc_area(position, radius)
                 if position is not None and s.pos is not None and s.lost == 0 and position[2] == position[2]:
                     if abs(position[2] - (s.pos[2] + s.vel3[2] * s.steps)) > self.tc.depth_gate_m:
                         position = None  # same colour, wrong depth: not this marker
@@ -320,8 +326,8 @@ class MarkerTracker:
                 continue
             filtered = self._filtered(s, position, frame.time_s)
             self._mark_found(s, b, position)
-            out.append(MarkerObservation(s.spec.name, filtered, np.array([b.u, b.v]), b.area, "tracked", position,
-                                         s.window))
+            out.append(MarkerObservation(s.spec.name, filtered, np.array([b.u, b.v]), b.area,
+                                         "hidden" if hidden else "tracked", position, s.window))
         if self.frames_seen == 0:
             missing = [s.spec.name for s in self.states if not s.seen]
             if missing:

@@ -35,12 +35,12 @@ def region_bbox(from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, con
 def flow_roi(links, observations: dict, camera: CameraModel, config, margin_px: int = 24
              ) -> tuple[int, int, int, int]:
     """Pixel box (u0, u1, v0, v1) covering the selection regions of every link in ``links`` (LinkSpecs) whose
-    two markers are tracked in ``observations`` (name -> MarkerObservation); (0, 0, 0, 0) when none is. The
+    two markers are seen in ``observations`` (name -> MarkerObservation); (0, 0, 0, 0) when none is. The
     flow stage converts colour planes only inside it."""
     boxes = []
     for link in links:
         a, b = observations.get(link.from_), observations.get(link.to)
-        if a is not None and b is not None and a.tracked and b.tracked:
+        if a is not None and b is not None and a.seen and b.seen:
             box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config, margin_px)
             if box is not None:
                 boxes.append(box)
