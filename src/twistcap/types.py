@@ -101,29 +101,19 @@ class MarkerObservation:
 
     ``position`` is filtered over the frames so far (its distance along the viewing ray, causally: see
     :mod:`twistcap.markers.smoothing`); ``measured`` is this frame's measurement alone.
-
-    ``state``: "tracked"; "hidden", seen but too little of it shows to place its centre within a few millimetres
-    (its rough ``position`` keeps the tracker and the twist links going; it is not written as a measurement); or
-    "lost" (coordinates NaN).
     """
 
     name: str
     position: np.ndarray  # (3,) metres, camera frame
     pixel: np.ndarray  # (2,) blob centroid (u, v)
     n_px: int
-    state: str  # "tracked", "hidden" or "lost"
+    state: str  # "tracked", "hidden" (seen, its centre too rough to report: docs/formats.md) or "lost"
     measured: np.ndarray | None = None  # (3,) this frame's own measurement (None: same as position)
     window: tuple[int, int, int, int] | None = None  # (u0, u1, v0, v1) searched in this frame, end-exclusive
 
     @property
     def tracked(self) -> bool:
-        """A measurement of the marker's centre."""
         return self.state == "tracked"
-
-    @property
-    def seen(self) -> bool:
-        """Where the marker is, at least roughly (tracked or hidden)."""
-        return self.state != "lost"
 
 
 @dataclass(frozen=True)

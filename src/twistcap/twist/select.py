@@ -40,7 +40,7 @@ def flow_roi(links, observations: dict, camera: CameraModel, config, margin_px: 
     boxes = []
     for link in links:
         a, b = observations.get(link.from_), observations.get(link.to)
-        if a is not None and b is not None and a.seen and b.seen:
+        if a is not None and b is not None and a.state != "lost" and b.state != "lost":
             box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config, margin_px)
             if box is not None:
                 boxes.append(box)

@@ -290,7 +290,7 @@ class LinkTwist:
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
-        if a is None or b is None or not (a.seen and b.seen):
+        if a is None or b is None or a.state == "lost" or b.state == "lost":  # a hidden end is near enough
             return None
         return np.asarray(a.position, float), np.asarray(b.position, float)
 
@@ -389,7 +389,7 @@ class LinkTwist:
         ends = self._ends(observations)
         others = [(np.asarray(observations[a].position, float), np.asarray(observations[b].position, float))
                   for a, b in self.others if a in observations and b in observations
-                  and observations[a].seen and observations[b].seen]
+                  and observations[a].state != "lost" and observations[b].state != "lost"]
         prev = self.history[-1] if self.history else None
         current = _Seen(ff, ends, self.twist, others)
         self.history.append(current)
