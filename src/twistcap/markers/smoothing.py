@@ -10,7 +10,8 @@ for the user to tune. The measurement noise is read off the track itself (second
 are mostly noise).
 
 :class:`DepthFilter` is the causal filter the tracker runs on every frame (live capture reports it);
-:func:`smooth_depths` is the two-way (Rauch-Tung-Striebel) smoother that ``run`` applies to a whole recording.
+:func:`smooth_depths` is the two-way (Rauch-Tung-Striebel) smoother that ``run`` applies to a whole recording,
+with a process noise of each sample's own: the bank weighed by the innovations on both sides of it.
 """
 
 from __future__ import annotations
