@@ -96,3 +96,22 @@ def test_report_and_overlay_on_bad_input_are_one_line_and_exit_2(finished, tmp_p
         z.writestr("format_version.npy", b"junk")
     assert main(["overlay", str(damaged)]) == 2
     assert "flows" in capsys.readouterr().err
+
+
+def test_the_drawn_frame_marks_tracked_hidden_and_lost_markers_apart():
+    """Tracked markers get a green ring, hidden ones (followed, not reported) an orange one, lost ones a label at
+    their window; the colour image itself is left alone."""
+    from twistcap.report.draw import HIDDEN, TRACKED, draw_frame
+    from twistcap.types import CameraModel, MarkerObservation
+
+    camera = CameraModel(200, 120, 200.0, 200.0, 99.5, 59.5)
+    color = np.zeros((120, 200, 3), np.uint8)
+    nan3 = np.full(3, np.nan)
+    markers = [MarkerObservation("A", np.array([0.0, 0.0, 1.0]), np.array([40.0, 60.0]), 50, "tracked"),
+               MarkerObservation("B", np.array([0.1, 0.0, 1.0]), np.array([120.0, 60.0]), 50, "hidden"),
+               MarkerObservation("C", nan3, np.full(2, np.nan), 0, "lost", window=(150, 200, 0, 40))]
+    image = draw_frame(color, markers, [], camera)
+    assert not color.any()
+    assert tuple(image[60, 44].tolist()) == TRACKED and tuple(image[60, 124].tolist()) == HIDDEN  # rings, radius 4
+    label = image[:40, 150:].reshape(-1, 3).astype(int)  # the lost marker's label, in its window
+    assert (label[:, 0] > 2 * label[:, 1]).sum() > 20  # red text (LOST)

@@ -1,6 +1,6 @@
-"""Drawing a frame's results onto its colour image: marker blobs, search windows, lost markers, the invisible
-markers' flows (kept and rejected) and each link's twist direction and rate. Shared by the live preview and
-the overlay video."""
+"""Drawing a frame's results onto its colour image: marker blobs, search windows, hidden and lost markers, the
+invisible markers' flows (kept and rejected) and each link's twist direction and rate. Shared by the live
+preview and the overlay video."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from ..types import CameraModel
 
 TRACKED = (60, 220, 60)  # RGB
 LOST = (230, 50, 50)
+HIDDEN = (240, 150, 40)
 WINDOW = (250, 210, 40)
 KEPT = (40, 200, 255)
 REJECTED = (150, 150, 150)
@@ -33,11 +34,12 @@ def draw_frame(color: np.ndarray, markers, twist, camera: CameraModel, *, max_fl
         if m.window is not None:
             u0, u1, v0, v1 = m.window
             cv2.rectangle(image, (int(u0), int(v0)), (int(u1) - 1, int(v1) - 1), WINDOW, 1)
-        if m.tracked:
+        if m.state in ("tracked", "hidden"):  # hidden: followed, its centre too rough to report
             u, v = (int(round(x)) for x in m.pixel)
             r = max(4, int(math.sqrt(max(m.n_px, 1) / math.pi)))
-            cv2.circle(image, (u, v), r, TRACKED, 2 * scale)
-            cv2.putText(image, m.name, (u + r + 2, v - r), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * scale, TRACKED, scale)
+            colour, label = (TRACKED, m.name) if m.tracked else (HIDDEN, f"{m.name} hidden")
+            cv2.circle(image, (u, v), r, colour, (2 if m.tracked else 1) * scale)
+            cv2.putText(image, label, (u + r + 2, v - r), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * scale, colour, scale)
         elif m.window is not None:
             u0, u1, v0, v1 = m.window
             cv2.putText(image, f"{m.name} lost", (int(u0) + 2, int(v0) + 14), cv2.FONT_HERSHEY_SIMPLEX,
