@@ -2,6 +2,7 @@
 
 from .baseline import FullFrameDetector
 from .centroid import fit_sphere_known_radius, marker_position
-from .tracker import MarkerTracker, colour_groups
+from .tracker import MarkerTracker, colour_groups, located
 
-__all__ = ["FullFrameDetector", "MarkerTracker", "colour_groups", "fit_sphere_known_radius", "marker_position"]
+__all__ = ["FullFrameDetector", "MarkerTracker", "colour_groups", "fit_sphere_known_radius", "located",
+           "marker_position"]

@@ -33,6 +33,12 @@ _MIN_SHOWING = 0.5
 _SLIVER = 0.05  # of a marker's disc: less showing, with no centre from its outline, and it counts as lost
 
 
+def located(observation: MarkerObservation) -> bool:
+    """Whether ``observation`` says where its marker is, at least roughly: tracked, or hidden (seen, its centre too
+    rough to report, near enough for a twist link's end or a drawing)."""
+    return observation.state != "lost"
+
+
 @dataclass
 class _State:
     spec: MarkerSpec

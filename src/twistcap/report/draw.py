@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from ..calib.camera import project
+from ..markers import located
 from ..types import CameraModel
 
 TRACKED = (60, 220, 60)  # RGB
@@ -34,7 +35,7 @@ def draw_frame(color: np.ndarray, markers, twist, camera: CameraModel, *, max_fl
         if m.window is not None:
             u0, u1, v0, v1 = m.window
             cv2.rectangle(image, (int(u0), int(v0)), (int(u1) - 1, int(v1) - 1), WINDOW, 1)
-        if m.state in ("tracked", "hidden"):  # hidden: followed, its centre too rough to report
+        if located(m):
             u, v = (int(round(x)) for x in m.pixel)
             r = max(4, int(math.sqrt(max(m.n_px, 1) / math.pi)))
             colour, label = (TRACKED, m.name) if m.tracked else (HIDDEN, f"{m.name} hidden")

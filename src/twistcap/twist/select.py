@@ -11,6 +11,7 @@ import numpy as np
 
 from ..calib.camera import project
 from ..geometry import normalize
+from ..markers import located
 from ._kernels import normal_line_peak, region_mask
 from .link import link_frame
 from ..types import CameraModel
@@ -40,7 +41,7 @@ def flow_roi(links, observations: dict, camera: CameraModel, config, margin_px: 
     boxes = []
     for link in links:
         a, b = observations.get(link.from_), observations.get(link.to)
-        if a is not None and b is not None and a.state != "lost" and b.state != "lost":
+        if a is not None and b is not None and located(a) and located(b):
             box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config, margin_px)
             if box is not None:
                 boxes.append(box)

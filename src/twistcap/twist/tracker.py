@@ -25,6 +25,7 @@ from ..config import LinkSpec, SessionConfig
 from ..flow import hch_flow, sample_markers, surface_normals
 from ..flow.hch import FlowFrame
 from ..geometry import axis_angle_matrix, minimal_rotation, normalize
+from ..markers import located
 from ..types import CameraModel, Flow3D, MarkerObservation
 from .estimate import TwistFit, fit_twist, vote
 from .link import link_frame, link_motion
@@ -290,7 +291,7 @@ class LinkTwist:
 
     def _ends(self, observations: dict[str, MarkerObservation]) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = observations.get(self.link.from_), observations.get(self.link.to)
-        if a is None or b is None or a.state == "lost" or b.state == "lost":  # a hidden end is near enough
+        if a is None or b is None or not (located(a) and located(b)):
             return None
         return np.asarray(a.position, float), np.asarray(b.position, float)
 
@@ -389,7 +390,7 @@ class LinkTwist:
         ends = self._ends(observations)
         others = [(np.asarray(observations[a].position, float), np.asarray(observations[b].position, float))
                   for a, b in self.others if a in observations and b in observations
-                  and observations[a].state != "lost" and observations[b].state != "lost"]
+                  and located(observations[a]) and located(observations[b])]
         prev = self.history[-1] if self.history else None
         current = _Seen(ff, ends, self.twist, others)
         self.history.append(current)
