@@ -156,13 +156,12 @@ def _model_posterior(loglik: np.ndarray, switch: float) -> np.ndarray:
     """Posterior (T, K) of each of K models at each sample, given each model's log-likelihood of each sample
     (T, K), when the model changes to any other with probability ``switch`` per sample (forward-backward)."""
     n, k = loglik.shape
-    log_stay, log_move = math.log1p(-switch), math.log(switch / max(k - 1, 1))
-    transition = np.full((k, k), log_move)
-    np.fill_diagonal(transition, log_stay)
+    transition = np.full((k, k), switch / max(k - 1, 1))
+    np.fill_diagonal(transition, 1.0 - switch)
 
     def step(log_p: np.ndarray) -> np.ndarray:  # log of sum_j p_j T_ji, stably
         m = log_p.max()
-        return m + np.log(np.exp(log_p - m) @ np.exp(transition))
+        return m + np.log(np.exp(log_p - m) @ transition)
 
     forward = np.empty((n, k))
     forward[0] = loglik[0] - math.log(k)
