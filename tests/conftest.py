@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import shutil
 from pathlib import Path
@@ -93,3 +94,16 @@ def crossing_recording(tmp_path_factory) -> Path:
     """Same three colours on both arms; the wrists pass within a marker diameter of each other."""
     return make_recording(tmp_path_factory.mktemp("synth"), "crossing", frames=40, motion="crossing",
                           marker_palette="shared")
+
+
+def where_it_can_fork(check, *args):
+    """``check(*args)`` here when this process may fork (it has no other thread), else in a fresh interpreter:
+    a test before it in this worker may have left threads behind (Dask's client does)."""
+    from twistcap._fork import can_fork
+
+    if can_fork():
+        return check(*args)
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(check, *args).result()

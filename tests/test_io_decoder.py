@@ -13,23 +13,12 @@ import numpy as np
 import pytest
 
 from twistcap import InputError, load_config, open_recording, run
-from twistcap.io.decoder import ProcessDecoder, can_decode_in_processes
+from twistcap.io.decoder import ProcessDecoder
 from twistcap.io.prefetch import DecodedFrames
 
-from .conftest import HALF_SIZE, make_recording
+from .conftest import HALF_SIZE, make_recording, where_it_can_fork
 
 pytestmark = pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="no fork here")
-
-
-def where_it_can_fork(check, *args):
-    """``check(*args)`` here when this process may fork (it has no other thread), else in a fresh interpreter:
-    a test before it in this worker may have left threads behind (Dask's client does)."""
-    if can_decode_in_processes():
-        return check(*args)
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(check, *args).result()
 
 
 def _started(decoder: ProcessDecoder) -> tuple[list, str]:

@@ -48,17 +48,23 @@ class Pipeline:
         Where per-stage times are booked (a fresh :class:`StageTimer` by default).
     fps
         The nominal frame rate: the time step of the stages' filters (frames may come with gaps).
+    link_process
+        Update every other twist link in a process of its own (:class:`~twistcap.twist.worker.LinkProcess`),
+        beside the ones updated here; default: when there are two links or more and a process can be forked
+        here (:func:`~twistcap._fork.can_fork`). The results are the same either way.
 
-    A frame's stages, the links included, run one after another in the calling thread: their Python work on
-    threads of their own would contend for the interpreter lock. Decoding has processes (or a thread) of its own
-    (:class:`~twistcap.io.prefetch.DecodedFrames`).
+    The markers, then the links, run in the calling thread; threads for the links would contend for the
+    interpreter lock, hence the link process. Decoding has processes (or a thread) of its own
+    (:class:`~twistcap.io.prefetch.DecodedFrames`). :meth:`close` (or ``with``) stops the link process.
     """
 
     def __init__(self, config: SessionConfig, camera: CameraModel, *, stereo_q: np.ndarray | None = None,
                  twist: bool | None = None, baseline: bool = False, timer: StageTimer | None = None,
-                 fps: float = 30.0) -> None:
+                 fps: float = 30.0, link_process: bool | None = None) -> None:
+        from ._fork import can_fork
         from .markers import FullFrameDetector, MarkerTracker
         from .twist import LinkTwist
+        from .twist.worker import LinkProcess
 
         self.config = config
         self.camera = camera
@@ -75,23 +81,49 @@ class Pipeline:
         stereo = stereo_q is not None
         self.links = [LinkTwist(link, config, camera, stereo=stereo) for link in config.twist_links] \
             if self.twist else []
+        if link_process is None:
+            link_process = len(self.links) >= 2 and can_fork()
+        self.link_process = LinkProcess(self.links[1::2], camera, stereo_q) if link_process and self.links[1:] \
+            else None
+        self._here = self.links[0::2] if self.link_process is not None else self.links
+        self.links_in_own_process = len(self.links) - len(self._here)  # session.json's timing
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame (frames must come in time order)."""
-        from .flow import prepare_frame
-        from .twist.select import flow_roi
-
         with self.timer.stage("markers"):
             observations = tuple(self.markers.update(frame))
         estimates: tuple = ()
         if self.links:
             obs = {o.name: o for o in observations}
-            roi = flow_roi(self.config.twist_links, obs, self.camera, self.config.twist)
-            with self.timer.stage("flow_prepare"):
-                ff = prepare_frame(frame, self.camera, self.config.flow.hch, roi, self.stereo_q)
-            with self.timer.stage("flow_and_twist"):
-                estimates = tuple(lt.update(ff, obs) for lt in self.links)
+            if self.link_process is not None:
+                self.link_process.submit(frame, obs)
+            here = []
+            for link in self._here:
+                with self.timer.stage("flow_prepare"):
+                    ff = link.prepare(frame, obs, self.stereo_q)
+                with self.timer.stage("flow_and_twist"):
+                    here.append(link.update(ff, obs))
+            if self.link_process is None:
+                estimates = tuple(here)
+            else:
+                with self.timer.stage("link_process_wait"):
+                    there = iter(self.link_process.collect())
+                here = iter(here)
+                estimates = tuple(next(there) if k % 2 else next(here) for k in range(len(self.links)))
         return FrameResult(frame.index, frame.time_s, observations, estimates)
+
+    def close(self) -> None:
+        """Stop the link process (if any); the pipeline processes no more frames."""
+        if self.link_process is not None:
+            self.link_process.close()
+            self.link_process = None
+            self._here = []
+
+    def __enter__(self) -> "Pipeline":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def stream(self, frames: Iterable[Frame]) -> Iterator[FrameResult]:
         """The results of ``frames`` in order."""
@@ -130,9 +162,9 @@ def process(recording: Recording, config: SessionConfig, *, twist: bool | None =
     ('tracked', 2)
     """
     timer = timer or StageTimer()
-    pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                        timer=timer, fps=recording.fps)
-    yield from pipeline.stream(DecodedFrames(recording, timer))
+    with Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
+                  timer=timer, fps=recording.fps) as pipeline:
+        yield from pipeline.stream(DecodedFrames(recording, timer))
 
 
 def config_hash(config: SessionConfig) -> str:
@@ -147,6 +179,7 @@ def session_record(recording_facts: dict, config: SessionConfig, pipeline: Pipel
     record = {"twistcap_version": __version__, "command": pipeline.command, "recording": recording_facts,
               "frames_processed": frames, "ended": ended, "config": to_dict(config),
               "config_hash": config_hash(config), "timing": pipeline.timer.report(frames), "quality": quality}
+    record["timing"]["links_in_own_process"] = pipeline.links_in_own_process
     record.update(pipeline.settings())
     record.update(extra or {})
     return record
@@ -181,56 +214,57 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     ((12, 6, 3), ['L_FOREARM', 'R_FOREARM'])
     """
     timer = StageTimer()
-    pipeline = Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                        timer=timer, fps=recording.fps)
-    stats = SessionStats(config.marker_names, [link.name for link in config.twist_links] if pipeline.twist else [])
-    collector = ResultCollector(config.marker_names)
-    writer = None
-    if out is not None:
-        from .io.session_writer import SessionWriter
+    with Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
+                  timer=timer, fps=recording.fps) as pipeline:
+        stats = SessionStats(config.marker_names,
+                             [link.name for link in config.twist_links] if pipeline.twist else [])
+        collector = ResultCollector(config.marker_names)
+        writer = None
+        if out is not None:
+            from .io.session_writer import SessionWriter
 
-        writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth,
-                               flows_for=config.marker_names if save_flows else None)
-    decoded = DecodedFrames(recording, timer)
-    frames = iter(decoded)
-    results = pipeline.stream(frames)
-    ended = "complete"
-    try:
-        while True:
-            if stop is not None and stop.is_set():
-                ended = "stopped"
-                break
-            try:
-                result = next(results)
-            except StopIteration:
-                break
-            except KeyboardInterrupt:  # the frame in hand is dropped; everything before it is kept
-                ended = "stopped"
-                break
-            with timer.stage("write"):
-                if writer is not None:
-                    writer.write(result)
-                collector.add(result)
-            stats.add(result)
-            if progress:
-                progress(stats.frames, len(recording))
-        with timer.stage("smooth"):
-            if smooth:
-                collector.smooth(recording.fps)
-        session = session_record(recording.describe(), config, pipeline, stats.frames, stats.quality(), ended=ended,
-                                 extra={"markers_smoothed": smooth})
-        session["timing"]["decode_seconds_per_reader"] = round(decoded.reader_seconds, 4)
-        session["timing"]["decoded_in"] = decoded.decoded_in
-        if writer is not None:
-            writer.commit(session, markers=collector.smoothed if smooth else None)
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
-    finally:
-        results.close()
-        frames.close()  # stops the readers
-    return collector.finish(session, Path(out) if out is not None else None)
+            writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth,
+                                   flows_for=config.marker_names if save_flows else None)
+        decoded = DecodedFrames(recording, timer)
+        frames = iter(decoded)
+        results = pipeline.stream(frames)
+        ended = "complete"
+        try:
+            while True:
+                if stop is not None and stop.is_set():
+                    ended = "stopped"
+                    break
+                try:
+                    result = next(results)
+                except StopIteration:
+                    break
+                except KeyboardInterrupt:  # the frame in hand is dropped; everything before it is kept
+                    ended = "stopped"
+                    break
+                with timer.stage("write"):
+                    if writer is not None:
+                        writer.write(result)
+                    collector.add(result)
+                stats.add(result)
+                if progress:
+                    progress(stats.frames, len(recording))
+            with timer.stage("smooth"):
+                if smooth:
+                    collector.smooth(recording.fps)
+            session = session_record(recording.describe(), config, pipeline, stats.frames, stats.quality(),
+                                     ended=ended, extra={"markers_smoothed": smooth})
+            session["timing"]["decode_seconds_per_reader"] = round(decoded.reader_seconds, 4)
+            session["timing"]["decoded_in"] = decoded.decoded_in
+            if writer is not None:
+                writer.commit(session, markers=collector.smoothed if smooth else None)
+        except BaseException:
+            if writer is not None:
+                writer.abort()
+            raise
+        finally:
+            results.close()
+            frames.close()  # stops the readers
+        return collector.finish(session, Path(out) if out is not None else None)
 
 
 def track(recording: Recording, config: SessionConfig, out: str | Path | None = None, *, baseline: bool = False,

@@ -17,6 +17,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
+from .._fork import FrameLayout, can_fork
 from ..errors import InputError
 from ..types import Frame
 from .recording import Recording
@@ -24,24 +25,7 @@ from .recording import Recording
 SLOTS = 3  # frames each decoder may have decoded ahead
 
 
-class _Layout:
-    """Where a slot's images lie in the shared block: colour (H, W, 3) uint8, points (H, W, 3) float32 and, for
-    stereo, the rectified right image (H, W, 3) uint8."""
-
-    def __init__(self, height: int, width: int, stereo: bool) -> None:
-        self.shape = (height, width, 3)
-        n = height * width * 3
-        self.parts = [("color", np.uint8, 0), ("points", np.float32, n)]
-        if stereo:
-            self.parts.append(("right", np.uint8, 5 * n))
-        self.slot_bytes = n * (6 if stereo else 5)
-
-    def views(self, buf, slot: int) -> dict[str, np.ndarray]:
-        base = slot * self.slot_bytes
-        return {name: np.ndarray(self.shape, dtype, buf, base + offset) for name, dtype, offset in self.parts}
-
-
-def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, layout: _Layout, first_slot: int,
+def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, layout: FrameLayout, first_slot: int,
             conn) -> None:
     """A decoder process (forked: ``shm`` is the consumer's block, mapped here too): the frames at
     ``positions`` into slots ``first_slot ..``, a message each; then it waits to be told to stop."""
@@ -60,12 +44,7 @@ def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, l
                 raise InputError(f"{recording.path}: frame position {position} is {frame.color.shape[1]}x"
                                  f"{frame.color.shape[0]}, the camera {layout.shape[1]}x{layout.shape[0]}")
             slot = first_slot + k % SLOTS
-            views = layout.views(shm.buf, slot)
-            views["color"][...] = frame.color
-            views["points"][...] = frame.points
-            if "right" in views and frame.right is not None:
-                views["right"][...] = frame.right
-            del views
+            layout.write(shm.buf, slot, frame)
             conn.send(("frame", slot, frame.index, frame.time_s, frame.right is not None, seconds))
             free -= 1
         while conn.recv() is not None:
@@ -79,16 +58,6 @@ def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, l
             conn.send(("error", InputError(f"{recording.path}: {exc.__class__.__name__}: {exc}")))
 
 
-def can_decode_in_processes() -> bool:
-    """Whether decoder processes can start here: forked (a spawned child would run the user's script again when
-    it has no ``if __name__ == "__main__"`` guard), and only from a process with no other threads (a fork copies
-    the locks that other threads hold, not the threads; a notebook's kernel has several)."""
-    import threading
-
-    return ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
-            and not multiprocessing.current_process().daemon)  # a daemon (a Dask worker) may have no children
-
-
 class ProcessDecoder:
     """The frames at ``positions`` in order, decoded by ``workers`` forked processes (worker i reads every
     ``workers``-th), which start here: construct it from the process's only thread. Iterate once; ``close``
@@ -97,13 +66,13 @@ class ProcessDecoder:
 
     def __init__(self, recording: Recording, positions: Sequence[int], workers: int = 1,
                  book: Callable[[float], None] | None = None) -> None:
-        if not can_decode_in_processes():
-            raise RuntimeError("ProcessDecoder: no fork here (see can_decode_in_processes)")
+        if not can_fork():
+            raise RuntimeError("ProcessDecoder: no fork here (see twistcap._fork.can_fork)")
         self.recording = recording
         self.positions = list(positions)
         self.book = book
         workers = max(1, min(workers, len(self.positions)))
-        self.layout = _Layout(recording.camera.height, recording.camera.width, recording.stereo_q is not None)
+        self.layout = FrameLayout(recording.camera.height, recording.camera.width, recording.stereo_q is not None)
         ctx = multiprocessing.get_context("fork")
         self.shm = SharedMemory(create=True, size=max(1, workers * SLOTS * self.layout.slot_bytes))
         self.conns, self.procs = [], []
@@ -133,13 +102,8 @@ class ProcessDecoder:
                 if message[0] == "error":
                     raise message[1]
                 _, slot, index, time_s, has_right, decode_s = message
-                views = self.layout.views(self.shm.buf, slot)
                 names = ("color", "points", "right") if has_right else ("color", "points")
-                arrays = [views[name].copy() for name in names]
-                del views
-                for array in arrays:
-                    array.setflags(write=False)  # as Recording.read gives them (and numba compiled them for)
-                frame = Frame(index, time_s, *arrays)
+                frame = Frame(index, time_s, *self.layout.read(self.shm.buf, slot, names))
                 try:
                     self.conns[i].send("release")  # the slot may be written again
                 except OSError:

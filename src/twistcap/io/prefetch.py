@@ -81,7 +81,8 @@ class DecodedFrames:
 
     def __init__(self, recording: Recording, timer: StageTimer | None = None, *, start: int = 0,
                  readers: int | None = None, processes: bool | None = None) -> None:
-        from .decoder import ProcessDecoder, can_decode_in_processes
+        from .._fork import can_fork
+        from .decoder import ProcessDecoder
 
         self.recording = recording
         self.timer = timer or StageTimer()
@@ -89,7 +90,7 @@ class DecodedFrames:
         self.readers = readers if readers is not None else (2 if recording.stereo_q is not None else 1)
         if processes is None:  # a short recording is read before processes would have started
             processes = (recording.decodes_in_processes and len(recording) - start >= MIN_FRAMES_FOR_PROCESSES
-                         and can_decode_in_processes())
+                         and can_fork())
         self.processes = processes
         self.reader_seconds = 0.0
         self._decoder = ProcessDecoder(recording, range(start, len(recording)), self.readers, self._book) \

@@ -49,94 +49,94 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
     warm_up(stereo=source.stereo_q is not None)  # kernels loaded before the first frame, not while the camera's frames pile up
     out = Path(out)
     timer = StageTimer()
-    pipeline = Pipeline(config, source.camera, stereo_q=source.stereo_q, timer=timer, fps=source.fps)
-    stats = SessionStats(config.marker_names, [link.name for link in config.twist_links] if pipeline.twist else [])
-    writer = SessionWriter(out, twist=pipeline.twist, flush=True, flows_for=config.marker_names)
-    recorder = None
-    if record is not None and getattr(source, "recorder", None) is None:
-        from .recorder import BackgroundRecorder
+    with Pipeline(config, source.camera, stereo_q=source.stereo_q, timer=timer, fps=source.fps) as pipeline:
+        stats = SessionStats(config.marker_names, [link.name for link in config.twist_links] if pipeline.twist else [])
+        writer = SessionWriter(out, twist=pipeline.twist, flush=True, flows_for=config.marker_names)
+        recorder = None
+        if record is not None and getattr(source, "recorder", None) is None:
+            from .recorder import BackgroundRecorder
 
-        recorder = BackgroundRecorder(record, source, stereo_yaml=stereo_yaml)
-    view = None
-    if preview:
-        from .preview import Preview
+            recorder = BackgroundRecorder(record, source, stereo_yaml=stereo_yaml)
+        view = None
+        if preview:
+            from .preview import Preview
 
-        view = Preview.open(source.camera)
-    slot = LatestSlot()
-    latencies: list[float] = []
-    ended = "complete"
-    started = time.monotonic()
-    first_frame_at = None
-    try:
-        source.start(slot, tap=recorder.add if recorder is not None else None)
-        while True:
-            if stop is not None and stop.is_set():
-                ended = "stopped"
-                break
-            if duration_s is not None and time.monotonic() - started >= duration_s:
-                ended = "duration"
-                break
-            item = slot.get(timeout=0.1)
-            if item is None:
-                if source.error is not None:
-                    ended = f"source failed: {source.error}"
+            view = Preview.open(source.camera)
+        slot = LatestSlot()
+        latencies: list[float] = []
+        ended = "complete"
+        started = time.monotonic()
+        first_frame_at = None
+        try:
+            source.start(slot, tap=recorder.add if recorder is not None else None)
+            while True:
+                if stop is not None and stop.is_set():
+                    ended = "stopped"
                     break
-                if slot.closed:
-                    ended = "end of source"
+                if duration_s is not None and time.monotonic() - started >= duration_s:
+                    ended = "duration"
                     break
-                continue
-            if first_frame_at is None:
-                first_frame_at = item.captured_at
-            try:
-                result = pipeline.step(item.frame)
-            except KeyboardInterrupt:
-                ended = "stopped"
-                break
-            with timer.stage("write"):
-                writer.write(result)
-            latencies.append(time.monotonic() - item.captured_at)
-            stats.add(result)
-            if view is not None and not view.show(item.frame, result):
-                ended = "stopped"  # the preview window was closed
-                break
-            if on_result is not None:
-                on_result(result)
-    except BaseException:
+                item = slot.get(timeout=0.1)
+                if item is None:
+                    if source.error is not None:
+                        ended = f"source failed: {source.error}"
+                        break
+                    if slot.closed:
+                        ended = "end of source"
+                        break
+                    continue
+                if first_frame_at is None:
+                    first_frame_at = item.captured_at
+                try:
+                    result = pipeline.step(item.frame)
+                except KeyboardInterrupt:
+                    ended = "stopped"
+                    break
+                with timer.stage("write"):
+                    writer.write(result)
+                latencies.append(time.monotonic() - item.captured_at)
+                stats.add(result)
+                if view is not None and not view.show(item.frame, result):
+                    ended = "stopped"  # the preview window was closed
+                    break
+                if on_result is not None:
+                    on_result(result)
+        except BaseException:
+            source.stop()
+            writer.abort()
+            if recorder is not None:
+                recorder.close(keep=False)
+            raise
         source.stop()
-        writer.abort()
+        if view is not None:
+            view.close()
+        elapsed = time.monotonic() - (first_frame_at or started)
+        processed = stats.frames
+        captured = slot.delivered + source.missed  # a camera's frames lost before they reached us count too
+        live = {"source": source.describe(), "ended": ended, "frames_captured": captured,
+                "frames_processed": processed, "frames_dropped": captured - processed,
+                "frames_lost_by_driver": source.missed,
+                "dropped_fraction": round((captured - processed) / captured, 4) if captured else 0.0,
+                "achieved_fps": round(processed / elapsed, 2) if elapsed > 0 else 0.0,
+                "latency_ms": _latency(latencies)}
+        recorded = None
         if recorder is not None:
-            recorder.close(keep=False)
-        raise
-    source.stop()
-    if view is not None:
-        view.close()
-    elapsed = time.monotonic() - (first_frame_at or started)
-    processed = stats.frames
-    captured = slot.delivered + source.missed  # a camera's frames lost before they reached us count too
-    live = {"source": source.describe(), "ended": ended, "frames_captured": captured,
-            "frames_processed": processed, "frames_dropped": captured - processed,
-            "frames_lost_by_driver": source.missed,
-            "dropped_fraction": round((captured - processed) / captured, 4) if captured else 0.0,
-            "achieved_fps": round(processed / elapsed, 2) if elapsed > 0 else 0.0,
-            "latency_ms": _latency(latencies)}
-    recorded = None
-    if recorder is not None:
-        recorded = recorder.close(keep=True)
-        live["recording"] = {"path": str(recorded) if recorded else None, "frames": recorder.written,
-                             "frames_left_out": recorder.skipped}
-    elif getattr(source, "recorder", None) is not None:
-        live["recording"] = {"path": str(source.record_path), "format": "rs.recorder"}
-        recorded = Path(source.record_path)
-    facts = {**source.describe(), "frames": slot.delivered}
-    session = session_record(facts, config, pipeline, processed, stats.quality(),
-                             ended="complete" if ended in ("complete", "end of source") else
-                             ("error" if ended.startswith("source failed") else "stopped"),
-                             extra={"live": live, "markers_smoothed": False})
-    writer.commit(session)
-    if source.error is not None:  # everything processed is saved; now say what went wrong
-        error = source.error
-        raise error if isinstance(error, InputError) else InputError(f"{source.kind}: {error}")
-    return LiveResult(session, out, recorded)
+            recorded = recorder.close(keep=True)
+            live["recording"] = {"path": str(recorded) if recorded else None, "frames": recorder.written,
+                                 "frames_left_out": recorder.skipped}
+        elif getattr(source, "recorder", None) is not None:
+            live["recording"] = {"path": str(source.record_path), "format": "rs.recorder"}
+            recorded = Path(source.record_path)
+        facts = {**source.describe(), "frames": slot.delivered}
+        session = session_record(facts, config, pipeline, processed, stats.quality(),
+                                 ended="complete" if ended in ("complete", "end of source") else
+                                 ("error" if ended.startswith("source failed") else "stopped"),
+                                 extra={"live": live, "markers_smoothed": False})
+        writer.commit(session)
+        if source.error is not None:  # everything processed is saved; now say what went wrong
+            error = source.error
+            raise error if isinstance(error, InputError) else InputError(f"{source.kind}: {error}")
+        return LiveResult(session, out, recorded)
 
 
 def _latency(values: list[float]) -> dict:

@@ -23,13 +23,13 @@ from scipy.spatial import cKDTree
 
 from ..config import LinkSpec, SessionConfig
 from ..flow import hch_flow, sample_markers, surface_normals
-from ..flow.hch import FlowFrame
+from ..flow.hch import FlowFrame, prepare_frame
 from ..geometry import axis_angle_matrix, minimal_rotation, normalize
 from ..markers import located
-from ..types import CameraModel, Flow3D, MarkerObservation
+from ..types import CameraModel, Flow3D, Frame, MarkerObservation
 from .estimate import TwistFit, fit_twist, vote
 from .link import link_frame, link_motion
-from .select import limb_surface, link_region
+from .select import flow_roi, limb_surface, link_region
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
@@ -272,6 +272,7 @@ class LinkTwist:
         self.link = link
         self.others = [(o.from_, o.to) for o in session.link if o.name != link.name]
         self.config = session.twist.for_sensor(stereo, refined_positions=session.flow.refine == "lk")
+        self.box_config = session.twist  # the colour planes' box, as the session sets it (flow_roi)
         self.flow_config = session.flow
         self.camera = camera
         self.rate = 0.0  # radians per frame at the ``to`` end, filtered
@@ -383,6 +384,13 @@ class LinkTwist:
         self._depth_memory[index] = _DepthMemory(
             cKDTree(end), fit.end_depth_m[fit.inliers] - np.linalg.norm(end, axis=1),
             np.maximum(q / (1.0 + q), 1.0 / self.config.depth_memory_frames))
+
+    def prepare(self, frame: Frame, observations: dict[str, MarkerObservation],
+                stereo_q: np.ndarray | None = None) -> FlowFrame:
+        """``frame``'s flow planes, converted inside this link's own box only (each link has its own: so that a
+        link reads the same in the pipeline's process as in a process of its own)."""
+        box = flow_roi([self.link], observations, self.camera, self.box_config)
+        return prepare_frame(frame, self.camera, self.flow_config.hch, box, stereo_q)
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
         """Estimate the twist increment from the previous frame given to :meth:`update` to this one."""

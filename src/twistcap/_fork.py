@@ -1,0 +1,52 @@
+"""What the worker processes (frame decoders, twist links) share: when they may start, and where a frame's
+images lie in a block of shared memory that both sides map."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+
+import numpy as np
+
+
+def can_fork() -> bool:
+    """Whether worker processes can start here: forked (a spawned child would run the user's script again when
+    it has no ``if __name__ == "__main__"`` guard), and only from a process with no other threads (a fork copies
+    the locks that other threads hold, not the threads; a notebook's kernel has several)."""
+    return ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+            and not multiprocessing.current_process().daemon)  # a daemon (a Dask worker) may have no children
+
+
+class FrameLayout:
+    """Where a slot's images lie in a shared block: colour (H, W, 3) uint8, points (H, W, 3) float32 and, for
+    stereo, the rectified right image (H, W, 3) uint8."""
+
+    def __init__(self, height: int, width: int, stereo: bool) -> None:
+        self.shape = (height, width, 3)
+        n = height * width * 3
+        self.parts = [("color", np.uint8, 0), ("points", np.float32, n)]
+        if stereo:
+            self.parts.append(("right", np.uint8, 5 * n))
+        self.slot_bytes = n * (6 if stereo else 5)
+
+    def views(self, buf, slot: int) -> dict[str, np.ndarray]:
+        base = slot * self.slot_bytes
+        return {name: np.ndarray(self.shape, dtype, buf, base + offset) for name, dtype, offset in self.parts}
+
+    def write(self, buf, slot: int, frame) -> None:
+        """Copy ``frame``'s images into ``slot``."""
+        views = self.views(buf, slot)
+        views["color"][...] = frame.color
+        views["points"][...] = frame.points
+        if "right" in views and frame.right is not None:
+            views["right"][...] = frame.right
+
+    def read(self, buf, slot: int, names) -> list[np.ndarray]:
+        """Read-only copies of the images ``names`` in ``slot`` (read-only as Recording.read gives them: numba
+        compiles a kernel again for writable arrays)."""
+        views = self.views(buf, slot)
+        arrays = [views[name].copy() for name in names]
+        del views
+        for array in arrays:
+            array.setflags(write=False)
+        return arrays
