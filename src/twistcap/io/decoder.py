@@ -10,12 +10,12 @@ copies a frame out (about a millisecond) and hands the slot back.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import time
 from multiprocessing.shared_memory import SharedMemory
 from typing import Callable, Iterator, Sequence
 
-import numpy as np
 
 from .._fork import FrameLayout, can_fork
 from ..errors import InputError
@@ -26,10 +26,11 @@ SLOTS = 3  # frames each decoder may have decoded ahead
 
 
 def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, layout: FrameLayout, first_slot: int,
-            conn) -> None:
+            conn, niceness: int) -> None:
     """A decoder process (forked: ``shm`` is the consumer's block, mapped here too): the frames at
     ``positions`` into slots ``first_slot ..``, a message each; then it waits to be told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the consumer decides
+    os.nice(niceness)
     free = SLOTS
     try:
         for k, position in enumerate(positions):
@@ -62,10 +63,10 @@ class ProcessDecoder:
     """The frames at ``positions`` in order, decoded by ``workers`` forked processes (worker i reads every
     ``workers``-th), which start here: construct it from the process's only thread. Iterate once; ``close``
     (or the end of the iteration) stops the workers and frees the shared block. ``book`` is told each frame's
-    decoding time (seconds)."""
+    decoding time (seconds). ``niceness`` > 0 lowers the workers' priority (``os.nice``)."""
 
     def __init__(self, recording: Recording, positions: Sequence[int], workers: int = 1,
-                 book: Callable[[float], None] | None = None) -> None:
+                 book: Callable[[float], None] | None = None, niceness: int = 0) -> None:
         if not can_fork():
             raise RuntimeError("ProcessDecoder: no fork here (see twistcap._fork.can_fork)")
         self.recording = recording
@@ -80,7 +81,7 @@ class ProcessDecoder:
             for i in range(workers):
                 here, there = ctx.Pipe()
                 proc = ctx.Process(target=_decode, args=(recording, self.positions[i::workers], self.shm,
-                                                         self.layout, i * SLOTS, there),
+                                                         self.layout, i * SLOTS, there, niceness),
                                    name=f"twistcap-decode-{i}", daemon=True)
                 proc.start()
                 there.close()

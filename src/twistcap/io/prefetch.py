@@ -13,6 +13,7 @@ from .recording import Recording
 
 _DONE = object()
 MIN_FRAMES_FOR_PROCESSES = 30
+DECODER_NICENESS = 10
 
 
 def prefetch(frames: Iterator[Frame], depth: int = 3) -> Iterator[Frame]:
@@ -77,10 +78,15 @@ class DecodedFrames:
     construct it in the thread that is the process's only one and iterate it anywhere; :meth:`close` stops the
     readers (the end of an iteration does too). The consumer's waiting is booked in ``timer`` as
     ``decode_wait``; the decoding itself, on the other core, in ``reader_seconds`` (per reader). Stereo
-    recordings have two readers (their frames cost more to build than to process)."""
+    recordings have two readers (their frames cost more to build than to process).
+
+    ``behind_pipeline``: the decoder processes give way on a busy core. They are ahead by a few frames while the
+    pipeline's processes wait on each other every frame (two-arm RGB-D `run` with its link process: 21-23 ->
+    23-25 frames/s). A replay stands in for a camera, which keeps its own time, and passes False.
+    """
 
     def __init__(self, recording: Recording, timer: StageTimer | None = None, *, start: int = 0,
-                 readers: int | None = None, processes: bool | None = None) -> None:
+                 readers: int | None = None, processes: bool | None = None, behind_pipeline: bool = True) -> None:
         from .._fork import can_fork
         from .decoder import ProcessDecoder
 
@@ -93,8 +99,8 @@ class DecodedFrames:
                          and can_fork())
         self.processes = processes
         self.reader_seconds = 0.0
-        self._decoder = ProcessDecoder(recording, range(start, len(recording)), self.readers, self._book) \
-            if processes else None
+        self._decoder = ProcessDecoder(recording, range(start, len(recording)), self.readers, self._book,
+                                       niceness=DECODER_NICENESS if behind_pipeline else 0) if processes else None
 
     @property
     def decoded_in(self) -> str:

@@ -90,7 +90,7 @@ class ReplaySource(Source):
 
         # Decoded ahead, in processes of their own where they can start: forked here, before the replay's
         # thread, so that decoding does not contend with the pipeline for the interpreter lock.
-        self._decoded = DecodedFrames(self.recording)
+        self._decoded = DecodedFrames(self.recording, behind_pipeline=False)
         super().start(slot, tap)
 
     def _run(self) -> None:
