@@ -46,7 +46,14 @@ def _check_same_estimates(path):
             assert a.twist_deg == b.twist_deg and (a.rate_deg == b.rate_deg or math.isnan(a.rate_deg + b.rate_deg))
             rates += math.isfinite(a.rate_deg) and a.n_flows > 0
     assert rates >= len(names) * (len(frames) - 2)  # the links did measure
-    assert run(rec, config).session["timing"]["links_in_own_process"] == 1
+    assert run(rec, config).session["timing"]["links_in_own_process"] == 0  # too short to pay for the process
+    from twistcap.io import prefetch
+
+    minimum, prefetch.MIN_FRAMES_FOR_PROCESSES = prefetch.MIN_FRAMES_FOR_PROCESSES, 0
+    try:
+        assert run(rec, config).session["timing"]["links_in_own_process"] == 1
+    finally:
+        prefetch.MIN_FRAMES_FOR_PROCESSES = minimum
 
 
 def test_an_error_in_the_link_process_is_raised_at_its_frame_and_the_process_stops(short_recording):

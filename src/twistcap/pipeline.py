@@ -21,6 +21,7 @@ from ._configload import to_dict
 from ._timing import StageTimer
 from .config import SessionConfig
 from .errors import InputError
+from .io import prefetch
 from .io.prefetch import DecodedFrames
 from .io.recording import Recording
 from .results import FrameResult, ResultCollector, RunResult, SessionStats
@@ -163,8 +164,14 @@ def process(recording: Recording, config: SessionConfig, *, twist: bool | None =
     """
     timer = timer or StageTimer()
     with Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                  timer=timer, fps=recording.fps) as pipeline:
+                  timer=timer, fps=recording.fps, link_process=_link_process_for(recording)) as pipeline:
         yield from pipeline.stream(DecodedFrames(recording, timer))
+
+
+def _link_process_for(recording: Recording) -> bool | None:
+    """A short recording keeps its links in the pipeline's process: a link process loads its own compiled kernels
+    (about 0.8 s of CPU), which 12 frames do not win back."""
+    return None if len(recording) >= prefetch.MIN_FRAMES_FOR_PROCESSES else False
 
 
 def config_hash(config: SessionConfig) -> str:
@@ -215,7 +222,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     """
     timer = StageTimer()
     with Pipeline(config, recording.camera, stereo_q=recording.stereo_q, twist=twist, baseline=baseline,
-                  timer=timer, fps=recording.fps) as pipeline:
+                  timer=timer, fps=recording.fps, link_process=_link_process_for(recording)) as pipeline:
         stats = SessionStats(config.marker_names,
                              [link.name for link in config.twist_links] if pipeline.twist else [])
         collector = ResultCollector(config.marker_names)
