@@ -4,7 +4,9 @@ images lie in a block of shared memory that both sides map."""
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import threading
+from typing import Callable
 
 import numpy as np
 
@@ -50,3 +52,19 @@ class FrameLayout:
         for array in arrays:
             array.setflags(write=False)
         return arrays
+
+
+def serve(work: Callable[[], None], conn, unpicklable: Callable[[BaseException], BaseException]) -> None:
+    """Run ``work`` as a worker process's body. A consumer that has gone ends it quietly; any other error is sent
+    to the consumer as ``("error", exc)``, to be raised there at the frame it hit (``unpicklable(exc)`` in its
+    place when ``exc`` cannot be pickled). Ctrl-C reaches the whole process group: the consumer decides."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        work()
+    except (BrokenPipeError, EOFError, KeyboardInterrupt):
+        pass
+    except BaseException as exc:
+        try:
+            conn.send(("error", exc))
+        except Exception:
+            conn.send(("error", unpicklable(exc)))

@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 import time
 from multiprocessing.shared_memory import SharedMemory
 from typing import Callable, Iterator, Sequence
 
 
-from .._fork import FrameLayout, can_fork
+from .._fork import FrameLayout, can_fork, serve
 from ..errors import InputError
 from ..types import Frame
 from .recording import Recording
@@ -29,10 +28,10 @@ def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, l
             conn, niceness: int) -> None:
     """A decoder process (forked: ``shm`` is the consumer's block, mapped here too): the frames at
     ``positions`` into slots ``first_slot ..``, a message each; then it waits to be told to stop."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the consumer decides
     os.nice(niceness)
-    free = SLOTS
-    try:
+
+    def work() -> None:
+        free = SLOTS
         for k, position in enumerate(positions):
             while free == 0:
                 if conn.recv() is None:
@@ -50,13 +49,8 @@ def _decode(recording: Recording, positions: Sequence[int], shm: SharedMemory, l
             free -= 1
         while conn.recv() is not None:
             pass
-    except (BrokenPipeError, EOFError, KeyboardInterrupt):
-        pass  # the consumer has gone
-    except BaseException as exc:  # handed to the consumer, raised there at the frame it hit
-        try:
-            conn.send(("error", exc))
-        except Exception:
-            conn.send(("error", InputError(f"{recording.path}: {exc.__class__.__name__}: {exc}")))
+
+    serve(work, conn, lambda exc: InputError(f"{recording.path}: {exc.__class__.__name__}: {exc}"))
 
 
 class ProcessDecoder:

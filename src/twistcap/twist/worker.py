@@ -10,13 +10,12 @@ same in either process: each converts its colour planes inside its own box (:met
 from __future__ import annotations
 
 import multiprocessing
-import signal
 import time
 from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
 
-from .._fork import FrameLayout, can_fork
+from .._fork import FrameLayout, can_fork, serve
 from ..types import CameraModel, Frame, MarkerObservation
 from .tracker import LinkTwist, TwistEstimate
 
@@ -25,8 +24,8 @@ def _serve(links: list[LinkTwist], stereo_q: np.ndarray | None, shm: SharedMemor
            conn) -> None:
     """The link process (forked: ``shm`` is the pipeline's block, mapped here too): a frame per message, its
     estimates back, until told to stop."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the pipeline decides
-    try:
+
+    def work() -> None:
         while (message := conn.recv()) is not None:
             index, time_s, has_right, observations = message
             names = ("color", "points", "right") if has_right else ("color", "points")
@@ -35,13 +34,8 @@ def _serve(links: list[LinkTwist], stereo_q: np.ndarray | None, shm: SharedMemor
             estimates = tuple(link.update(link.prepare(frame, observations, stereo_q), observations)
                               for link in links)
             conn.send(("estimates", estimates, time.process_time() - t0))
-    except (BrokenPipeError, EOFError, KeyboardInterrupt):
-        pass  # the pipeline has gone
-    except BaseException as exc:  # handed to the pipeline, raised there at the frame it hit
-        try:
-            conn.send(("error", exc))
-        except Exception:
-            conn.send(("error", RuntimeError(f"twist link process: {exc.__class__.__name__}: {exc}")))
+
+    serve(work, conn, lambda exc: RuntimeError(f"twist link process: {exc.__class__.__name__}: {exc}"))
 
 
 class LinkProcess:
