@@ -97,3 +97,29 @@ def _check_killed(path):
         with pytest.raises(RuntimeError, match=r"the twist link process stopped \(exit code -9\)"):
             pipeline.step(rec.read(1))
     assert _gone(worker)
+
+
+def test_without_shared_memory_the_links_stay_in_the_pipelines_process(short_recording):
+    where_it_can_fork(_check_no_shared_memory, short_recording)
+
+
+def _check_no_shared_memory(path):
+    from twistcap.twist import worker
+
+    rec, config = open_recording(path), load_config(path / "markers.toml")
+    shared_memory = worker.SharedMemory
+
+    def no_dev_shm(*args, **kwargs):
+        raise FileNotFoundError(2, "No such file or directory", "/dev/shm")  # a container without /dev/shm
+
+    worker.SharedMemory = no_dev_shm
+    try:
+        pipeline = Pipeline(config, rec.camera, fps=rec.fps, link_process=True)
+    finally:
+        worker.SharedMemory = shared_memory
+    assert pipeline.link_process is None and pipeline.links_in_own_process == 0
+    results = [pipeline.step(rec.read(i)) for i in range(3)]
+    assert all(len(r.twist) == len(config.twist_links) for r in results)
+    pipeline.close()
+    with pytest.raises(RuntimeError, match="after close"):  # never a frame with its links silently missing
+        pipeline.step(rec.read(3))

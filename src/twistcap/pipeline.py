@@ -84,13 +84,20 @@ class Pipeline:
             if self.twist else []
         if link_process is None:
             link_process = len(self.links) >= 2 and can_fork()
-        self.link_process = LinkProcess(self.links[1::2], camera, stereo_q) if link_process and self.links[1:] \
-            else None
+        self.link_process = None
+        if link_process and self.links[1:]:
+            try:
+                self.link_process = LinkProcess(self.links[1::2], camera, stereo_q)
+            except OSError:  # no shared memory or no process to spare here: the links stay in this process
+                self.link_process = None
+        self._closed = False
         self._here = self.links[0::2] if self.link_process is not None else self.links
         self.links_in_own_process = len(self.links) - len(self._here)  # session.json's timing
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame (frames must come in time order)."""
+        if self._closed:
+            raise RuntimeError("Pipeline.step after close(): its link process has stopped")
         with self.timer.stage("markers"):
             observations = tuple(self.markers.update(frame))
         estimates: tuple = ()
@@ -115,10 +122,10 @@ class Pipeline:
 
     def close(self) -> None:
         """Stop the link process (if any); the pipeline processes no more frames."""
+        self._closed = True
         if self.link_process is not None:
             self.link_process.close()
             self.link_process = None
-            self._here = []
 
     def __enter__(self) -> "Pipeline":
         return self
