@@ -23,20 +23,23 @@ def main() -> int:
     from twistcap import load_config, open_recording, run
     from twistcap.live import ReplaySource, capture
 
-    scenes = {"RGB-D": recording_rendered_apart("live-rgbd", frames=args.frames, **{"parametric.twist_hz": 0.6}),
-              "stereo": recording_rendered_apart("live-stereo", frames=args.frames, stereo=True,
-                                                 **{"parametric.twist_hz": 0.6})}
-    rows, results = [], {}
-    for name, path in scenes.items():
-        config = load_config(path / "markers.toml")
-        runs = []
-        for r in range(args.repeats):
-            out = OUT / "runs" / f"live-{name}-{r}"
+    rgbd = recording_rendered_apart("live-rgbd", frames=args.frames, **{"parametric.twist_hz": 0.6})
+    stereo = recording_rendered_apart("live-stereo", frames=args.frames, stereo=True, **{"parametric.twist_hz": 0.6})
+    # (recording, replay's preload): RGB-D replays decode into memory first by default, as a camera hands its
+    # frames over decoded; decoded while playing, the PNG decoding shares the pipeline's cores.
+    scenes = {"RGB-D": (rgbd, None), "RGB-D, decoded while playing": (rgbd, False), "stereo": (stereo, None)}
+    results: dict[str, list[dict]] = {name: [] for name in scenes}
+    for r in range(args.repeats):  # the scenes interleaved, so that the machine's load drifts over all of them
+        for name, (path, preload) in scenes.items():
+            config = load_config(path / "markers.toml")
+            out = OUT / "runs" / f"live-{name.replace(', ', '-').replace(' ', '-')}-{r}"
             shutil.rmtree(out, ignore_errors=True)
-            live = capture(ReplaySource(open_recording(path, stereo=config.stereo)), config, out).session["live"]
+            source = ReplaySource(open_recording(path, stereo=config.stereo), preload=preload)
+            live = capture(source, config, out).session["live"]
             offline = run(open_recording(path, stereo=config.stereo), config).session["timing"]["frames_per_second"]
-            runs.append({**live, "run_fps": offline})
-        results[name] = runs
+            results[name].append({**live, "run_fps": offline})
+    rows = []
+    for name, runs in results.items():
         rows.append((name, args.frames, f"{100 * statistics.median(x['dropped_fraction'] for x in runs):.1f} %",
                      f"{100 * max(x['dropped_fraction'] for x in runs):.1f} %",
                      f"{statistics.median(x['latency_ms']['median'] for x in runs):.0f}",

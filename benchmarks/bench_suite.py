@@ -31,7 +31,8 @@ def one_suite(src: Path, args: list[str], bytecode: bool) -> tuple[float, str]:
     wall = time.perf_counter() - t0
     last = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr.strip()[-200:]
     if proc.returncode:
-        raise SystemExit(f"the suite failed in {src}: {last}")
+        failed = [line for line in proc.stdout.splitlines() if line.startswith(("FAILED", "ERROR"))]
+        raise SystemExit(f"the suite failed in {src}: {last}\n" + "\n".join(failed))
     return wall, last
 
 

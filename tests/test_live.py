@@ -91,18 +91,61 @@ def test_replay_keeps_up_when_the_pipeline_does_and_records_what_it_captured(rep
     np.testing.assert_allclose(copy.read(7).points, original.read(7).points, atol=1e-3, equal_nan=True)
 
 
+def _delivered(source: ReplaySource) -> list:
+    """Every frame ``source`` delivers (through its tap), to its end."""
+    frames, slot = [], LatestSlot()
+    source.start(slot, tap=lambda item: frames.append(item.frame))
+    source._thread.join(timeout=60)
+    assert slot.closed and source.error is None
+    return frames
+
+
+def test_a_preloaded_replay_delivers_the_frames_a_streamed_one_does(replay_recording, monkeypatch):
+    from twistcap.live import sources
+
+    preloaded = ReplaySource(open_recording(replay_recording), speed=8.0)
+    assert preloaded.preload and preloaded.describe()["preloaded"]  # RGB-D within the budget: the default
+    streamed = ReplaySource(open_recording(replay_recording), speed=8.0, preload=False)
+    a, b = _delivered(preloaded), _delivered(streamed)
+    assert [f.index for f in a] == [f.index for f in b] == list(range(40))
+    assert [f.time_s for f in a] == [f.time_s for f in b]
+    np.testing.assert_array_equal(a[25].color, b[25].color)
+    np.testing.assert_array_equal(a[25].points, b[25].points)
+    monkeypatch.setattr(sources, "PRELOAD_MAX_BYTES", 39 * sources._frame_bytes(preloaded.camera))
+    assert not ReplaySource(open_recording(replay_recording)).preload  # 40 frames do not fit: decoded as they play
+
+
+def test_a_stop_while_a_replay_preloads_delivers_nothing_and_ends(long_recording):
+    source = ReplaySource(open_recording(long_recording))
+    slot = LatestSlot()
+    source.start(slot)
+    source.stop()  # within the first of its 180 frames' decoding
+    assert not source._thread.is_alive() and slot.closed
+    assert source.captured == 0 and not source.started.is_set()
+
+
+def test_a_duration_counts_from_the_first_frame_not_from_the_preload(replay_recording, tmp_path):
+    config = load_config(replay_recording / "markers.toml")
+    result = capture(ReplaySource(open_recording(replay_recording)), config, tmp_path / "out", duration_s=0.5)
+    live = result.session["live"]
+    assert live["ended"] == "duration" and live["source"]["preloaded"]
+    assert 8 <= live["frames_captured"] <= 22  # 0.5 s at 30 frames/s: 15
+
+
 def _rows(path: Path) -> list[dict]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
 
 
-def _wait_for_rows(out: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    """Until the run is under way (its temporary row files exist), and then half a second more."""
+def _wait_for_rows(out: Path, proc: subprocess.Popen, timeout: float = 60.0, *, written: bool = False) -> None:
+    """Until the run is under way (its temporary row files exist; ``written``: with a frame's rows in them, as
+    live flushes each frame's, after a replay's preload), and then half a second more."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise AssertionError(proc.stderr.read())
-        if out.exists() and list(out.glob("twist.csv.*.tmp")):
+        files = list(out.glob("twist.csv.*.tmp")) if out.exists() else []
+        if files and (not written or len(files[0].read_text().splitlines()) > 1):
             time.sleep(0.5)
             return
         time.sleep(0.05)
@@ -117,7 +160,7 @@ def test_a_signal_mid_capture_keeps_every_processed_frame(long_recording, tmp_pa
     proc = subprocess.Popen([sys.executable, "-m", "twistcap.cli", command, *source, "--config",
                              str(long_recording / "markers.toml"), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for_rows(out, proc)
+    _wait_for_rows(out, proc, written=command == "live")
     proc.send_signal(signum)
     code = proc.wait(timeout=60)
     assert code == 0, proc.stderr.read()

@@ -297,7 +297,11 @@ def cmd_live(args) -> int:
     width, height = _size(args.size)
     source = open_source(args.source, stereo_calib=args.stereo_calib, side_by_side=args.side_by_side, width=width,
                          height=height, fps=args.fps, record=args.record if args.source.startswith("realsense")
-                         else None, stereo_config=config.stereo, speed=args.speed)
+                         else None, stereo_config=config.stereo, speed=args.speed,
+                         preload=False if args.no_preload else None)
+    if getattr(source, "preload", False):
+        print(f"replay: decoding its {len(source.recording)} frames into memory before the clock starts "
+              f"(--no-preload: while they play)", file=sys.stderr)
     print(f"capturing from {args.source} ({source.camera.width}x{source.camera.height} at {source.fps:g} fps); "
           f"Ctrl-C stops", file=sys.stderr)
     with stop_on_signals() as stop:
@@ -455,6 +459,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="640x480", help="RealSense stream size WIDTHxHEIGHT (default 640x480)")
     p.add_argument("--fps", type=int, default=30, help="RealSense frame rate (default 30)")
     p.add_argument("--speed", type=float, default=1.0, help="replay: speed relative to real time (default 1)")
+    p.add_argument("--no-preload", action="store_true", help="replay: decode the frames while they play, not into "
+                                                          "memory before the clock starts (RGB-D up to 2 GiB)")
     p.set_defaults(func=cmd_live)
 
     p = _command(sub, "export", "Export markers.csv as C3D, OpenSim TRC or a wide CSV, or the arms as a BVH "

@@ -66,6 +66,7 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
         latencies: list[float] = []
         ended = "complete"
         started = time.monotonic()
+        clock = None  # the duration counts from when the source delivers (a replay may decode its frames first)
         first_frame_at = None
         try:
             source.start(slot, tap=recorder.add if recorder is not None else None)
@@ -73,9 +74,12 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
                 if stop is not None and stop.is_set():
                     ended = "stopped"
                     break
-                if duration_s is not None and time.monotonic() - started >= duration_s:
-                    ended = "duration"
-                    break
+                if duration_s is not None:
+                    if clock is None and source.started.is_set():
+                        clock = time.monotonic()
+                    if clock is not None and time.monotonic() - clock >= duration_s:
+                        ended = "duration"
+                        break
                 item = slot.get(timeout=0.1)
                 if item is None:
                     if source.error is not None:

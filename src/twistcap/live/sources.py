@@ -4,6 +4,7 @@ recording replayed on a clock. Each source runs a thread of its own that puts ev
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ class Source:
     def __init__(self) -> None:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self.started = threading.Event()  # set when the capture thread runs
+        self.started = threading.Event()  # set when the source begins to deliver (after :meth:`_prepare`)
         self.error: Exception | None = None
         self.captured = 0
         self.missed = 0  # frames the camera numbered that never reached us (lost in its driver's queue)
@@ -43,6 +44,9 @@ class Source:
 
     def _guarded(self) -> None:
         try:
+            self._prepare()
+            if self._stop.is_set():
+                return
             self.started.set()
             self._run()
         except Exception as exc:  # reported by the capture loop once it has saved what it has
@@ -56,6 +60,9 @@ class Source:
         if self._tap is not None:
             self._tap(item)
         self._slot.put(item)
+
+    def _prepare(self) -> None:
+        """Work in the capture thread before the first frame (a replay decodes its frames ahead)."""
 
     def _run(self) -> None:
         raise NotImplementedError
@@ -71,19 +78,30 @@ class Source:
 
 class ReplaySource(Source):
     """A recording delivered at its own frame rate on a clock, as a camera would: when processing falls
-    behind, frames are dropped, not queued. Frames keep the recording's frame numbers and times."""
+    behind, frames are dropped, not queued. Frames keep the recording's frame numbers and times.
+
+    ``preload``: decode every frame into memory before the clock starts, as a camera hands its frames over
+    decoded; otherwise they are decoded while they play, and that decoding (about 20 ms of CPU per 640x480
+    RGB-D frame) takes its share of the cores the pipeline runs on. Default: for RGB-D recordings whose frames
+    fit in :data:`PRELOAD_MAX_BYTES`. Stereo is decoded while it plays: its disparity matching is the host's
+    work with a real stereo camera too.
+    """
 
     kind = "replay"
 
-    def __init__(self, recording, *, speed: float = 1.0) -> None:
+    def __init__(self, recording, *, speed: float = 1.0, preload: bool | None = None) -> None:
         super().__init__()
         if not speed > 0:
             raise InputError(f"replay speed must be positive, got {speed}")
         self.recording = recording
         self.camera, self.fps, self.stereo_q = recording.camera, recording.fps, recording.stereo_q
         self.speed = speed
+        if preload is None:
+            preload = self.stereo_q is None and len(recording) * _frame_bytes(self.camera) <= PRELOAD_MAX_BYTES
+        self.preload = preload
         self.late = 0  # frames decoded after their due time (the source itself could not keep up)
         self._decoded = None
+        self._frames: list[Frame] | None = None
 
     def start(self, slot: LatestSlot, tap: Tap | None = None) -> None:
         from ..io.prefetch import DecodedFrames
@@ -93,9 +111,21 @@ class ReplaySource(Source):
         self._decoded = DecodedFrames(self.recording, behind_pipeline=False)
         super().start(slot, tap)
 
+    def _prepare(self) -> None:
+        if not self.preload:
+            return
+        frames = []
+        with contextlib.closing(iter(self._decoded)) as decoded:
+            for frame in decoded:
+                if self._stop.is_set():
+                    break
+                frames.append(frame)
+        self._decoded.close()  # the decoders' processes end before the clock starts
+        self._frames = frames
+
     def _run(self) -> None:
         t0 = None
-        frames = iter(self._decoded)
+        frames = iter(self._frames if self._frames is not None else self._decoded)
         try:
             for frame in frames:
                 if self._stop.is_set():
@@ -110,12 +140,22 @@ class ReplaySource(Source):
                     self.late += wait < -0.5 / self.fps
                 self._deliver(frame)
         finally:
-            frames.close()  # stops a reader thread
+            if self._frames is None:
+                frames.close()  # stops a reader thread
+            self._frames = None
             self._decoded.close()  # and decoder processes, also when no frame was read
 
     def describe(self) -> dict:
         return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind,
-                "speed": self.speed, "frames_late": self.late}
+                "speed": self.speed, "preloaded": self.preload, "frames_late": self.late}
+
+
+PRELOAD_MAX_BYTES = 2 * 2**30  # a replay's frames decoded into memory at most (about 450 RGB-D frames of 640x480)
+
+
+def _frame_bytes(camera: CameraModel) -> int:
+    """A decoded RGB-D frame in memory: its colour image and its float32 point map."""
+    return camera.height * camera.width * (3 + 3 * 4)
 
 
 class OpenCVSource(Source):
@@ -262,7 +302,7 @@ class RealSenseSource(Source):
 
 def open_source(spec: str, *, stereo_calib: str | Path | None = None, side_by_side: bool = False,
                 width: int = 640, height: int = 480, fps: int = 30, record: str | Path | None = None,
-                stereo_config=None, speed: float = 1.0) -> Source:
+                stereo_config=None, speed: float = 1.0, preload: bool | None = None) -> Source:
     """A source from its command-line form: ``realsense[:SERIAL]``, ``opencv:I[,J]`` or ``replay:PATH``."""
     kind, _, rest = spec.partition(":")
     if kind == "realsense":
@@ -280,5 +320,5 @@ def open_source(spec: str, *, stereo_calib: str | Path | None = None, side_by_si
 
         if not rest:
             raise InputError("replay: name the recording, e.g. replay:rec/")
-        return ReplaySource(open_recording(rest, stereo=stereo_config), speed=speed)
+        return ReplaySource(open_recording(rest, stereo=stereo_config), speed=speed, preload=preload)
     raise InputError(f"{spec}: unknown source (realsense[:SERIAL], opencv:I,J or replay:PATH)")
