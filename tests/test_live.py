@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from twistcap import load_config, open_recording, run
+from twistcap import InputError, load_config, open_recording, run
 from twistcap.cli import main
 from twistcap.evaluation import evaluate
 from twistcap.live import LatestSlot, ReplaySource, capture
@@ -122,6 +122,22 @@ def test_a_stop_while_a_replay_preloads_delivers_nothing_and_ends(long_recording
     source.stop()  # within the first of its 180 frames' decoding
     assert not source._thread.is_alive() and slot.closed
     assert source.captured == 0 and not source.started.is_set()
+
+
+def test_a_damaged_frame_in_a_preloaded_replay_ends_the_capture_in_one_line(replay_recording, tmp_path):
+    import multiprocessing
+    import shutil
+
+    rec = tmp_path / "rec"
+    shutil.copytree(replay_recording, rec)
+    damaged = sorted((rec / "color").glob("*.png"))[10]
+    damaged.write_bytes(damaged.read_bytes()[:200])  # truncated
+    with pytest.raises(InputError, match=f"{damaged.name}: colour image is truncated"):
+        capture(ReplaySource(open_recording(rec)), load_config(rec / "markers.toml"), tmp_path / "out")
+    live = json.loads((tmp_path / "out" / "session.json").read_text())["live"]  # saved before the error
+    assert live["ended"].startswith("source failed")
+    assert live["frames_captured"] == 0  # the preload met it before the clock started
+    assert not multiprocessing.active_children()  # the decoder process has ended
 
 
 def test_a_duration_counts_from_the_first_frame_not_from_the_preload(replay_recording, tmp_path):

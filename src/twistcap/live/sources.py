@@ -115,12 +115,14 @@ class ReplaySource(Source):
         if not self.preload:
             return
         frames = []
-        with contextlib.closing(iter(self._decoded)) as decoded:
-            for frame in decoded:
-                if self._stop.is_set():
-                    break
-                frames.append(frame)
-        self._decoded.close()  # the decoders' processes end before the clock starts
+        try:
+            with contextlib.closing(iter(self._decoded)) as decoded:
+                for frame in decoded:
+                    if self._stop.is_set():
+                        break
+                    frames.append(frame)
+        finally:
+            self._decoded.close()  # the decoders' processes end before the clock starts (or at an error)
         self._frames = frames
 
     def _run(self) -> None:
