@@ -89,7 +89,7 @@ class Pipeline:
             try:
                 self.link_process = LinkProcess(self.links[1::2], camera, stereo_q)
             except OSError:  # no shared memory or no process to spare here: the links stay in this process
-                self.link_process = None
+                pass
         self._closed = False
         self._here = self.links[0::2] if self.link_process is not None else self.links
         self.links_in_own_process = len(self.links) - len(self._here)  # session.json's timing

@@ -156,8 +156,10 @@ PRELOAD_MAX_BYTES = 2 * 2**30  # a replay's frames decoded into memory at most (
 
 
 def _frame_bytes(camera: CameraModel) -> int:
-    """A decoded RGB-D frame in memory: its colour image and its float32 point map."""
-    return camera.height * camera.width * (3 + 3 * 4)
+    """A decoded RGB-D frame in memory: as much as a decoder's shared-memory slot holds of it."""
+    from .._fork import FrameLayout
+
+    return FrameLayout(camera.height, camera.width, stereo=False).slot_bytes
 
 
 class OpenCVSource(Source):

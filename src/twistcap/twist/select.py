@@ -33,21 +33,16 @@ def region_bbox(from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, con
     return u0, u1, v0, v1
 
 
-def flow_roi(links, observations: dict, camera: CameraModel, config, margin_px: int = 24
+def flow_roi(link, observations: dict, camera: CameraModel, config, margin_px: int = 24
              ) -> tuple[int, int, int, int]:
-    """Pixel box (u0, u1, v0, v1) covering the selection regions of every link in ``links`` (LinkSpecs) whose
-    two markers are seen in ``observations`` (name -> MarkerObservation); (0, 0, 0, 0) when none is. The
-    flow stage converts colour planes only inside it."""
-    boxes = []
-    for link in links:
-        a, b = observations.get(link.from_), observations.get(link.to)
-        if a is not None and b is not None and located(a) and located(b):
-            box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config, margin_px)
-            if box is not None:
-                boxes.append(box)
-    if not boxes:
+    """Pixel box (u0, u1, v0, v1) covering the selection region of ``link`` (a LinkSpec) when its two markers
+    are seen in ``observations`` (name -> MarkerObservation); (0, 0, 0, 0) otherwise. The flow stage converts
+    colour planes only inside it."""
+    a, b = observations.get(link.from_), observations.get(link.to)
+    if a is None or b is None or not (located(a) and located(b)):
         return (0, 0, 0, 0)
-    return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes), max(b[3] for b in boxes))
+    box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config, margin_px)
+    return box if box is not None else (0, 0, 0, 0)
 
 
 def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
