@@ -107,3 +107,16 @@ def where_it_can_fork(check, *args):
 
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
         return pool.submit(check, *args).result()
+
+
+@pytest.fixture(autouse=True)
+def no_process_left_behind(request):
+    """A test that leaves a child process running (a decoder or link process never closed) fails itself, rather
+    than a later test in the same worker that counts the processes it started."""
+    before = set(multiprocessing.active_children())
+    yield
+    left = [p for p in multiprocessing.active_children() if p not in before]
+    for proc in left:
+        proc.join(timeout=5)  # one that is on its way out
+    left = [p.name for p in left if p.is_alive()]
+    assert not left, f"{request.node.nodeid} left processes running: {left}"

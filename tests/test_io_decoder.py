@@ -3,6 +3,7 @@ frame they hit, and no process or shared memory left behind however the reading 
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import shutil
 import threading
@@ -123,7 +124,8 @@ def _check_run_either_way(path, out):
     minimum, prefetch.MIN_FRAMES_FOR_PROCESSES = prefetch.MIN_FRAMES_FOR_PROCESSES, 0  # restored below
     try:
         rec, config = open_recording(path), load_config(path / "markers.toml")
-        assert DecodedFrames(rec).processes
+        with contextlib.closing(DecodedFrames(rec)) as decoded:  # its decoder process forked: stopped here
+            assert decoded.processes
         in_processes = run(rec, config, out / "processes").session
         stop = threading.Event()
         other = threading.Thread(target=stop.wait)  # with a second thread running, nothing is forked
