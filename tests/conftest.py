@@ -28,6 +28,13 @@ def shared_data(*parts: str) -> Path:
 _RENDERS: Path | None = None  # pytest's cache folder for rendered scenes (None: caching is off)
 
 
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto`` (``make test``): one test worker more than the cores. Some tests spend seconds waiting (on a
+    replay's clock, a CLI subprocess, Dask's workers), and a third worker fills that time on two cores."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores + 1
+
+
 def pytest_configure(config) -> None:
     global _RENDERS
     cache = getattr(config, "cache", None)  # absent with -p no:cacheprovider
