@@ -28,6 +28,7 @@ def shared_data(*parts: str) -> Path:
 _RENDERS: Path | None = None  # pytest's cache folder for rendered scenes (None: caching is off)
 
 
+@pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist's: no error where it is absent or disabled
 def pytest_xdist_auto_num_workers(config) -> int:
     """``-n auto`` (``make test``): one test worker more than the cores. Some tests spend seconds waiting (on a
     replay's clock, a CLI subprocess, Dask's workers), and a third worker fills that time on two cores."""

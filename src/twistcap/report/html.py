@@ -16,7 +16,8 @@ from ..io.results import read_markers_csv, read_twist_csv
 
 def _figure_png(fig) -> str:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    fig.tight_layout()  # labels inside the figure; a "tight" bounding box would draw it twice (25 % slower)
+    fig.savefig(buf, format="png", dpi=90)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
