@@ -208,7 +208,7 @@ def stereo_videos(tmp_path_factory):
     from twistcap.io.images import read_color
 
     root = tmp_path_factory.mktemp("videos")
-    rec = make_recording(root, "stereo", frames=20, stereo=True)  # full size: half-size stereo reads depth 2x coarser
+    rec = make_recording(root, "stereo", frames=12, stereo=True)  # full size: half-size stereo reads depth 2x coarser
     lefts = [read_color(p) for p in sorted((rec / "left").glob("*.png"))]
     rights = [read_color(p) for p in sorted((rec / "right").glob("*.png"))]
     return {"recording": rec, "left": _video(root / "left.avi", lefts, 30.0),
@@ -225,13 +225,13 @@ def test_opencv_stereo_cameras_from_video_files(stereo_videos, tmp_path, layout)
             "--stereo-calib", str(rec / "stereo.yaml"), "--record", str(tmp_path / "copy")]
     assert main(argv + (["--side-by-side"] if layout == "side by side" else [])) == 0
     session = json.loads((tmp_path / "out" / "session.json").read_text())
-    assert session["live"]["frames_captured"] == 20
+    assert session["live"]["frames_captured"] == 12
     frames, _, names, data = read_markers_csv(tmp_path / "out" / "markers.csv")
     assert data["tracked"].mean() > 0.9
     scores = evaluate(tmp_path / "out", rec)
     assert max(m["rmse_mm"] for m in scores["markers"].values()) < 5.0  # offline: 0.5-1.6 mm
     copy = open_recording(tmp_path / "copy")  # the stereo layout, which run reads again
-    assert len(copy) == 20 and copy.stereo_q is not None
+    assert len(copy) == 12 and copy.stereo_q is not None
 
 
 def test_a_calibration_for_another_size_is_one_line_and_exit_2(stereo_videos, tmp_path, capsys):

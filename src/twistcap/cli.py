@@ -242,8 +242,7 @@ def cmd_demo(args) -> int:
 
 def cmd_batch(args) -> int:
     """Every recording into OUT/<recording name>/ (on Dask when installed); one failure does not stop the others."""
-    from tqdm import tqdm
-
+    from ._progress import Progress
     from ._stop import sigterm_as_interrupt
     from .batch import run_batch
     from .config import load_session_config
@@ -257,7 +256,7 @@ def cmd_batch(args) -> int:
         counts["skipped"] = skipped
         where = f"; Dask dashboard: {dashboard}" if dashboard else ""
         print(f"{todo} recordings to run, {skipped} already complete for this configuration{where}", file=sys.stderr)
-        bar = tqdm(total=todo, desc="recordings", unit="rec", file=sys.stderr, disable=None)
+        bar = Progress("recordings", todo, unit="rec").bar
 
     def finished(outcome) -> None:
         counts[outcome.status] += 1
