@@ -80,7 +80,12 @@ def test_a_batch_started_again_runs_only_what_is_missing_failed_or_changed(study
     assert forced.outcomes[0].status == "done"
 
 
-def test_batch_against_a_scheduler_and_workers_started_as_processes(study, tmp_path):
+def test_batch_against_a_scheduler_and_workers_started_as_processes(study, tmp_path, monkeypatch):
+    import threading
+
+    import tqdm
+
+    monkeypatch.setattr(tqdm.tqdm, "monitor_interval", 10)  # tqdm's default, whatever ran before in this process
     bin_dir = Path(sys.executable).parent
     scheduler_file = tmp_path / "scheduler.json"
     scheduler = subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
@@ -98,6 +103,8 @@ def test_batch_against_a_scheduler_and_workers_started_as_processes(study, tmp_p
                      "--out", str(tmp_path / "out"), "--scheduler", address])
         assert code == 0
         assert [r["status"] for r in rows(tmp_path / "out" / "batch.csv").values()] == ["done", "done"]
+        # no progress-bar monitor thread left behind: a process with one thread more forks no decoders
+        assert "tqdm_monitor" not in [t.name for t in threading.enumerate()]
     finally:
         for p in (worker, scheduler):
             if p is not None:
