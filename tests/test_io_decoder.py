@@ -141,3 +141,18 @@ def _check_run_either_way(path, out):
     assert (in_processes["timing"]["decoded_in"], in_thread["timing"]["decoded_in"]) == ("1 process", "1 thread")
     for name in ("markers.csv", "twist.csv", "palm.csv"):
         assert (out / "processes" / name).read_bytes() == (out / "thread" / name).read_bytes(), name
+
+
+def test_a_decoder_dropped_without_being_closed_stops_its_processes(half_size):
+    where_it_can_fork(_check_dropped_decoder, half_size)
+
+
+def _check_dropped_decoder(path):
+    import gc
+
+    decoder = ProcessDecoder(open_recording(path), range(4))
+    proc, block = decoder.procs[0], decoder.shm.name
+    assert proc.is_alive()
+    del decoder
+    gc.collect()
+    assert not proc.is_alive() and not Path("/dev/shm", block).exists()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import time
+import weakref
 from multiprocessing.shared_memory import SharedMemory
 from typing import Callable, Iterator, Sequence
 
@@ -71,6 +72,8 @@ class ProcessDecoder:
         ctx = multiprocessing.get_context("fork")
         self.shm = SharedMemory(create=True, size=max(1, workers * SLOTS * self.layout.slot_bytes))
         self.conns, self.procs = [], []
+        # A decoder dropped without close() (never iterated) still stops its processes and frees its block
+        self._finalizer = weakref.finalize(self, _stop_workers, self.conns, self.procs, self.shm, os.getpid())
         try:
             for i in range(workers):
                 here, there = ctx.Pipe()
@@ -117,19 +120,27 @@ class ProcessDecoder:
                           f"(exit code {self.procs[worker].exitcode})")
 
     def close(self) -> None:
-        for conn in self.conns:
-            try:
-                conn.send(None)
-            except OSError:
-                pass
-            conn.close()
-        for proc in self.procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join()
-        self.conns, self.procs = [], []
-        if self.shm is not None:
-            self.shm.close()
-            self.shm.unlink()
-            self.shm = None
+        self._finalizer()  # once: later calls do nothing
+        self.conns, self.procs, self.shm = [], [], None
+
+
+def _stop_workers(conns: list, procs: list, shm: SharedMemory, owner: int) -> None:
+    """Tell the decoder processes to stop, wait for them (terminate one that does not), free the block; only in
+    the process that started them (a process forked later, such as the link process, inherits the finalizer)."""
+    if os.getpid() != owner:
+        return
+    for conn in conns:
+        try:
+            conn.send(None)
+        except OSError:
+            pass
+        conn.close()
+    for proc in procs:
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join()
+    conns.clear()
+    procs.clear()
+    shm.close()
+    shm.unlink()
