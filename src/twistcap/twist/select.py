@@ -11,7 +11,6 @@ import numpy as np
 
 from ..calib.camera import project
 from ..geometry import normalize
-from ..markers import located
 from ._kernels import normal_line_peak, region_mask
 from .link import link_frame
 from ..types import CameraModel
@@ -33,15 +32,12 @@ def region_bbox(from_pt: np.ndarray, to_pt: np.ndarray, camera: CameraModel, con
     return u0, u1, v0, v1
 
 
-def flow_roi(link, observations: dict, camera: CameraModel, config, margin_px: int = 24
+def flow_roi(ends: tuple[np.ndarray, np.ndarray] | None, camera: CameraModel, config, margin_px: int = 24
              ) -> tuple[int, int, int, int]:
-    """Pixel box (u0, u1, v0, v1) covering the selection region of ``link`` (a LinkSpec) when its two markers
-    are seen in ``observations`` (name -> MarkerObservation); (0, 0, 0, 0) otherwise. The flow stage converts
-    colour planes only inside it."""
-    a, b = observations.get(link.from_), observations.get(link.to)
-    if a is None or b is None or not (located(a) and located(b)):
-        return (0, 0, 0, 0)
-    box = region_bbox(np.asarray(a.position), np.asarray(b.position), camera, config, margin_px)
+    """Pixel box (u0, u1, v0, v1) covering the selection region of a link whose two ends (from, to) are located;
+    (0, 0, 0, 0) when ``ends`` is None or the region is off the image. The flow stage converts colour planes only
+    inside it."""
+    box = region_bbox(ends[0], ends[1], camera, config, margin_px) if ends is not None else None
     return box if box is not None else (0, 0, 0, 0)
 
 

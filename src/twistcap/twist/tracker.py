@@ -389,7 +389,7 @@ class LinkTwist:
                 stereo_q: np.ndarray | None = None) -> FlowFrame:
         """``frame``'s flow planes, converted inside this link's own box only (each link has its own: so that a
         link reads the same in the pipeline's process as in a process of its own)."""
-        box = flow_roi(self.link, observations, self.camera, self.box_config)
+        box = flow_roi(self._ends(observations), self.camera, self.box_config)
         return prepare_frame(frame, self.camera, self.flow_config.hch, box, stereo_q)
 
     def update(self, ff: FlowFrame, observations: dict[str, MarkerObservation]) -> TwistEstimate:
