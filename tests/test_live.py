@@ -234,6 +234,23 @@ def test_opencv_stereo_cameras_from_video_files(stereo_videos, tmp_path, layout)
     assert len(copy) == 12 and copy.stereo_q is not None
 
 
+def test_a_stereo_replay_matches_only_the_pairs_it_processes(stereo_videos, tmp_path):
+    rec = stereo_videos["recording"]
+    config = load_config(rec / "markers.toml")
+    source = ReplaySource(open_recording(rec, stereo=config.stereo))
+    assert source.preload  # its raw views in memory, as a stereo camera hands them over
+    result = capture(source, config, tmp_path / "out", on_result=lambda r: time.sleep(0.1))
+    live = result.session["live"]
+    assert live["frames_captured"] == 12 and live["frames_dropped"] >= 4  # ~4 frame periods per frame
+    # A pair is matched when the pipeline is ready for it, never to be dropped (one may be matched as the
+    # capture ends).
+    assert live["frames_processed"] <= live["stereo_pairs_matched"] <= live["frames_processed"] + 1
+    frames, times, *_ = read_markers_csv(tmp_path / "out" / "markers.csv")
+    np.testing.assert_allclose(times, frames / 30.0, atol=1e-6)  # the camera's numbers and times
+    scores = evaluate(tmp_path / "out", rec)
+    assert max(m["rmse_mm"] for m in scores["markers"].values()) < 5.0
+
+
 def test_a_calibration_for_another_size_is_one_line_and_exit_2(stereo_videos, tmp_path, capsys):
     rec = stereo_videos["recording"]
     sbs = stereo_videos["sbs"]  # twice as wide as the calibration: read as two cameras, not side by side

@@ -91,11 +91,18 @@ class StereoRecording(Recording):
         info["baseline_m"] = round(self.rectifier.calib.baseline_m, 4)
         return info
 
-    def _load(self, position: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def read_pair(self, position: int) -> tuple[np.ndarray, np.ndarray]:
+        """The raw (unrectified) left and right views of one frame, as a stereo camera delivers them."""
         fl, fr = self._lefts[position], self._rights[position]
         left, right = read_color(fl), read_color(fr)
         w, h = self.builder.image_size
         for f, img in ((fl, left), (fr, right)):
             if img.shape[:2] != (h, w):
                 raise InputError(f"{f}: image is {img.shape[1]}x{img.shape[0]}, stereo.yaml says {w}x{h}")
-        return self.builder.build(left, right, str(fl))
+        return left, right
+
+    def pair_name(self, position: int) -> str:
+        return str(self._lefts[position])
+
+    def _load(self, position: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.builder.build(*self.read_pair(position), self.pair_name(position))

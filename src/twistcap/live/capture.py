@@ -63,6 +63,12 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
 
             view = Preview.open(source.camera)
         slot = LatestSlot()
+        frames, stage = slot, None
+        if source.builder is not None:  # raw stereo pairs, built one ahead of the pipeline
+            from .stereo_build import StereoBuildStage
+
+            stage = StereoBuildStage(source.builder, slot, source.kind)
+            frames = stage.out
         latencies: list[float] = []
         ended = "complete"
         started = time.monotonic()
@@ -70,6 +76,8 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
         first_frame_at = None
         try:
             source.start(slot, tap=recorder.add if recorder is not None else None)
+            if stage is not None:
+                stage.start()
             while True:
                 if stop is not None and stop.is_set():
                     ended = "stopped"
@@ -80,12 +88,13 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
                     if clock is not None and time.monotonic() - clock >= duration_s:
                         ended = "duration"
                         break
-                item = slot.get(timeout=0.1)
+                item = frames.get(timeout=0.1)
                 if item is None:
-                    if source.error is not None:
-                        ended = f"source failed: {source.error}"
+                    error = _failure(source, stage)
+                    if error is not None:
+                        ended = f"source failed: {error}"
                         break
-                    if slot.closed:
+                    if frames.closed:
                         ended = "end of source"
                         break
                     continue
@@ -107,11 +116,15 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
                     on_result(result)
         except BaseException:
             source.stop()
+            if stage is not None:
+                stage.stop()
             writer.abort()
             if recorder is not None:
                 recorder.close(keep=False)
             raise
         source.stop()
+        if stage is not None:
+            stage.stop()
         if view is not None:
             view.close()
         elapsed = time.monotonic() - (first_frame_at or started)
@@ -123,6 +136,8 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
                 "dropped_fraction": round((captured - processed) / captured, 4) if captured else 0.0,
                 "achieved_fps": round(processed / elapsed, 2) if elapsed > 0 else 0.0,
                 "latency_ms": _latency(latencies)}
+        if stage is not None:
+            live["stereo_pairs_matched"] = stage.built
         recorded = None
         if recorder is not None:
             recorded = recorder.close(keep=True)
@@ -137,10 +152,14 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
                                  ("error" if ended.startswith("source failed") else "stopped"),
                                  extra={"live": live, "markers_smoothed": False})
         writer.commit(session)
-        if source.error is not None:  # everything processed is saved; now say what went wrong
-            error = source.error
+        error = _failure(source, stage)
+        if error is not None:  # everything processed is saved; now say what went wrong
             raise error if isinstance(error, InputError) else InputError(f"{source.kind}: {error}")
         return LiveResult(session, out, recorded)
+
+
+def _failure(source: Source, stage) -> Exception | None:
+    return source.error if source.error is not None else (stage.error if stage is not None else None)
 
 
 def _latency(values: list[float]) -> dict:

@@ -72,7 +72,7 @@ class BackgroundRecorder:
             if self.error is not None:
                 continue
             try:
-                n = f"{item.frame.index:06d}.png"
+                n = f"{item.index:06d}.png"
                 if self.stereo:
                     left, right = item.raw
                     for side, image in (("left", left), ("right", right)):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -26,6 +27,7 @@ class Source:
     camera: CameraModel
     fps: float
     stereo_q: np.ndarray | None = None
+    builder = None  # a stereo source's StereoFrameBuilder: it delivers raw pairs, built when they are processed
 
     def __init__(self) -> None:
         self._thread: threading.Thread | None = None
@@ -55,7 +57,13 @@ class Source:
             self._slot.close()
 
     def _deliver(self, frame: Frame, raw: tuple = ()) -> None:
-        item = Captured(frame, time.monotonic(), raw)
+        self._put(Captured(frame, time.monotonic(), raw))
+
+    def _deliver_pair(self, index: int, time_s: float, left: np.ndarray, right: np.ndarray) -> None:
+        """A stereo source's raw views, rectified and matched only if the pipeline takes them."""
+        self._put(Captured(None, time.monotonic(), (left, right), index, time_s))
+
+    def _put(self, item: Captured) -> None:
         self.captured += 1
         if self._tap is not None:
             self._tap(item)
@@ -81,10 +89,10 @@ class ReplaySource(Source):
     behind, frames are dropped, not queued. Frames keep the recording's frame numbers and times.
 
     ``preload``: decode every frame into memory before the clock starts, as a camera hands its frames over
-    decoded; otherwise they are decoded while they play, and that decoding (about 20 ms of CPU per 640x480
-    RGB-D frame) takes its share of the cores the pipeline runs on. Default: for RGB-D recordings whose frames
-    fit in :data:`PRELOAD_MAX_BYTES`. Stereo is decoded while it plays: its disparity matching is the host's
-    work with a real stereo camera too.
+    decoded; otherwise they are decoded while they play, and that decoding (about 15 ms of CPU per 640x480
+    RGB-D frame) takes its share of the cores the pipeline runs on. Default: for recordings whose frames fit
+    in :data:`PRELOAD_MAX_BYTES`. A stereo recording plays its raw views, as a stereo camera delivers them:
+    their rectifying and matching is the host's work, done for the frames the pipeline takes.
     """
 
     kind = "replay"
@@ -95,23 +103,31 @@ class ReplaySource(Source):
             raise InputError(f"replay speed must be positive, got {speed}")
         self.recording = recording
         self.camera, self.fps, self.stereo_q = recording.camera, recording.fps, recording.stereo_q
+        self.builder = getattr(recording, "builder", None) if self.stereo_q is not None else None
         self.speed = speed
         if preload is None:
-            preload = self.stereo_q is None and len(recording) * _frame_bytes(self.camera) <= PRELOAD_MAX_BYTES
+            preload = len(recording) * _frame_bytes(self.camera, self.builder) <= PRELOAD_MAX_BYTES
         self.preload = preload
         self.late = 0  # frames decoded after their due time (the source itself could not keep up)
         self._decoded = None
         self._frames: list[Frame] | None = None
+        self._pairs: list | None = None  # a stereo replay's raw views, when preloaded
 
     def start(self, slot: LatestSlot, tap: Tap | None = None) -> None:
         from ..io.prefetch import DecodedFrames
 
         # Decoded ahead, in processes of their own where they can start: forked here, before the replay's
         # thread, so that decoding does not contend with the pipeline for the interpreter lock.
-        self._decoded = DecodedFrames(self.recording, behind_pipeline=False)
+        if self.builder is None:
+            self._decoded = DecodedFrames(self.recording, behind_pipeline=False)
         super().start(slot, tap)
 
     def _prepare(self) -> None:
+        if self.builder is not None:
+            if self.preload:  # two threads: the PNG decoders release the interpreter lock
+                with ThreadPoolExecutor(2) as pool:
+                    self._pairs = list(pool.map(self._read_pair, range(len(self.recording))))
+            return
         if not self.preload:
             return
         frames = []
@@ -125,7 +141,12 @@ class ReplaySource(Source):
             self._decoded.close()  # the decoders' processes end before the clock starts (or at an error)
         self._frames = frames
 
+    def _read_pair(self, position: int) -> tuple[np.ndarray, np.ndarray] | None:
+        return None if self._stop.is_set() else self.recording.read_pair(position)
+
     def _run(self) -> None:
+        if self.builder is not None:
+            return self._run_pairs()
         t0 = None
         frames = iter(self._frames if self._frames is not None else self._decoded)
         try:
@@ -147,6 +168,25 @@ class ReplaySource(Source):
             self._frames = None
             self._decoded.close()  # and decoder processes, also when no frame was read
 
+    def _run_pairs(self) -> None:
+        rec = self.recording
+        t0 = None
+        for position in range(len(rec)):
+            time_s = float(rec.timestamps[position] - rec.timestamps[0])
+            if t0 is None:
+                t0 = time.monotonic() - time_s / self.speed
+            pair = self._pairs[position] if self._pairs is not None else rec.read_pair(position)
+            if pair is None or self._stop.is_set():
+                return
+            wait = t0 + time_s / self.speed - time.monotonic()
+            if wait > 0:
+                if self._stop.wait(wait):
+                    return
+            else:
+                self.late += wait < -0.5 / self.fps
+            self._deliver_pair(int(rec.frame_numbers[position]), time_s, *pair)
+        self._pairs = None
+
     def describe(self) -> dict:
         return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind,
                 "speed": self.speed, "preloaded": self.preload, "frames_late": self.late}
@@ -155,10 +195,14 @@ class ReplaySource(Source):
 PRELOAD_MAX_BYTES = 2 * 2**30  # a replay's frames decoded into memory at most (about 450 RGB-D frames of 640x480)
 
 
-def _frame_bytes(camera: CameraModel) -> int:
-    """A decoded RGB-D frame in memory: as much as a decoder's shared-memory slot holds of it."""
+def _frame_bytes(camera: CameraModel, builder=None) -> int:
+    """A decoded frame in memory: an RGB-D frame as a decoder's shared-memory slot holds it, or the two raw
+    views of a stereo pair."""
     from .._fork import FrameLayout
 
+    if builder is not None:
+        w, h = builder.image_size
+        return 2 * w * h * 3
     return FrameLayout(camera.height, camera.width, stereo=False).slot_bytes
 
 
@@ -229,8 +273,7 @@ class OpenCVSource(Source):
                 if wait > 0 and self._stop.wait(wait):
                     return
             time_s = n / self.fps if self.files else time.monotonic() - t0
-            left, points, right = self.builder.build(pair[0], pair[1], source)
-            self._deliver(Frame(n, time_s, left, points, right), raw=pair)
+            self._deliver_pair(n, time_s, *pair)
             n += 1
 
     def stop(self) -> None:
