@@ -87,3 +87,30 @@ def test_realsense_live_path_and_its_recording_read_back_by_run(tmp_path):
     from_bag = run(played, config, tmp_path / "from_bag")
     from_folder = run(recording, config, tmp_path / "from_folder")
     np.testing.assert_allclose(from_bag.markers, from_folder.markers, atol=1e-4, equal_nan=True)  # 0.1 mm
+    # A worker process (decoder, link) forked while a recording with an open playback waits for the collector
+    # must not collect it: librealsense's destructor waits on a lock of a thread the fork did not copy.
+    _collect_in_a_forked_worker(open_recording(bag))
+
+
+def _collect_in_a_forked_worker(recording) -> None:
+    import gc
+    import multiprocessing
+
+    from twistcap._fork import start
+
+    recording.read(3)  # its playback open
+    recording.cycle = recording  # garbage only for the cycle collector, which a child may run first
+    gc.disable()
+    try:
+        del recording
+        child = multiprocessing.get_context("fork").Process(target=gc.collect)  # what a worker may do first
+        start(child)
+        child.join(timeout=30)
+    finally:
+        gc.enable()
+    hung = child.is_alive()
+    if hung:
+        child.kill()
+        child.join()
+    gc.collect()  # here, in the process that opened it, the playback is closed
+    assert not hung and child.exitcode == 0

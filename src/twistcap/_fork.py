@@ -3,6 +3,7 @@ images lie in a block of shared memory that both sides map."""
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import signal
 import threading
@@ -17,6 +18,18 @@ def can_fork() -> bool:
     the locks that other threads hold, not the threads; a notebook's kernel has several)."""
     return ("fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
             and not multiprocessing.current_process().daemon)  # a daemon (a Dask worker) may have no children
+
+
+def start(proc: multiprocessing.process.BaseProcess) -> None:
+    """Start a forked worker with the parent's objects out of the child's garbage collection (``gc.freeze``): a
+    child that collected what the parent had left for the collector would run its destructors, and some wait on
+    threads that a fork does not copy (a RealSense playback's waited forever, in a decoder process forked after
+    a RealSense file was read). The child's own garbage is collected as usual."""
+    gc.freeze()
+    try:
+        proc.start()
+    finally:
+        gc.unfreeze()
 
 
 class FrameLayout:

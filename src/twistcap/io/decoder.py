@@ -17,7 +17,7 @@ from multiprocessing.shared_memory import SharedMemory
 from typing import Callable, Iterator, Sequence
 
 
-from .._fork import FrameLayout, can_fork, serve
+from .._fork import FrameLayout, can_fork, serve, start
 from ..errors import InputError
 from ..types import Frame
 from .recording import Recording
@@ -80,7 +80,7 @@ class ProcessDecoder:
                 proc = ctx.Process(target=_decode, args=(recording, self.positions[i::workers], self.shm,
                                                          self.layout, i * SLOTS, there, niceness),
                                    name=f"twistcap-decode-{i}", daemon=True)
-                proc.start()
+                start(proc)
                 there.close()
                 self.conns.append(here)
                 self.procs.append(proc)

@@ -295,7 +295,7 @@ class RealSenseRecording(Recording):
         self._cursor: tuple | None = None
         # Close a playback left open when the interpreter exits: librealsense aborts the process otherwise.
         self._open_players: set = set()
-        weakref.finalize(self, _stop_players, self._open_players)
+        weakref.finalize(self, _stop_players, self._open_players, os.getpid())
         super().__init__(path, camera, fps, np.asarray(numbers), np.asarray(stamps))
 
     class _player:
@@ -317,7 +317,10 @@ class RealSenseRecording(Recording):
         def __exit__(self, *exc) -> None:
             self.streams.stop()
 
-    def _pairs(self, streams: RsStreams) -> Iterator[RsPair]:
+    @staticmethod
+    def _pairs(streams: RsStreams) -> Iterator[RsPair]:
+        # static: a generator bound to the recording, held in its cursor, would make a reference cycle, and a
+        # dropped recording would close its playback only when (and where) the collector runs
         while True:
             pair = streams.next_pair(timeout_s=0.5)
             if pair is not None:
@@ -353,7 +356,11 @@ class RealSenseRecording(Recording):
             player.__exit__(None, None, None)
 
 
-def _stop_players(players: set) -> None:
+def _stop_players(players: set, owner: int) -> None:
+    if os.getpid() != owner:
+        # A forked child (a decoder or link process) that collects the recording must not touch the parent's
+        # playback: librealsense's threads are not in the child, and stopping waits for them forever.
+        return
     for player in list(players):
         try:
             player.__exit__(None, None, None)

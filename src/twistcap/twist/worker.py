@@ -15,7 +15,7 @@ from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
 
-from .._fork import FrameLayout, can_fork, serve
+from .._fork import FrameLayout, can_fork, serve, start
 from ..types import CameraModel, Frame, MarkerObservation
 from .tracker import LinkTwist, TwistEstimate
 
@@ -57,7 +57,7 @@ class LinkProcess:
             target=_serve, args=(links, stereo_q, self.shm, self.layout, there), name="twistcap-links",
             daemon=True)
         try:
-            self.proc.start()
+            start(self.proc)
         except BaseException:
             self.close()
             raise
