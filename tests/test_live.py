@@ -234,11 +234,12 @@ def test_opencv_stereo_cameras_from_video_files(stereo_videos, tmp_path, layout)
     assert len(copy) == 12 and copy.stereo_q is not None
 
 
-def test_a_stereo_replay_matches_only_the_pairs_it_processes(stereo_videos, tmp_path):
+@pytest.mark.parametrize("preload", [True, False])
+def test_a_stereo_replay_matches_only_the_pairs_it_processes(stereo_videos, tmp_path, preload):
     rec = stereo_videos["recording"]
     config = load_config(rec / "markers.toml")
-    source = ReplaySource(open_recording(rec, stereo=config.stereo))
-    assert source.preload  # its raw views in memory, as a stereo camera hands them over
+    source = ReplaySource(open_recording(rec, stereo=config.stereo), preload=None if preload else False)
+    assert source.preload == preload  # by default its raw views in memory, as a stereo camera hands them over
     result = capture(source, config, tmp_path / "out", on_result=lambda r: time.sleep(0.1))
     live = result.session["live"]
     assert live["frames_captured"] == 12 and live["frames_dropped"] >= 4  # ~4 frame periods per frame

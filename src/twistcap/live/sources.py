@@ -112,6 +112,7 @@ class ReplaySource(Source):
         self._decoded = None
         self._frames: list[Frame] | None = None
         self._pairs: list | None = None  # a stereo replay's raw views, when preloaded
+        self._t0: float | None = None  # the clock: time.monotonic() when the recording's time 0 was due
 
     def start(self, slot: LatestSlot, tap: Tap | None = None) -> None:
         from ..io.prefetch import DecodedFrames
@@ -144,23 +145,25 @@ class ReplaySource(Source):
     def _read_pair(self, position: int) -> tuple[np.ndarray, np.ndarray] | None:
         return None if self._stop.is_set() else self.recording.read_pair(position)
 
+    def _due(self, time_s: float) -> bool:
+        """Wait until the frame at ``time_s`` (the recording's clock) is due; False if stopped meanwhile."""
+        if self._t0 is None:
+            self._t0 = time.monotonic() - time_s / self.speed
+        wait = self._t0 + time_s / self.speed - time.monotonic()
+        if wait > 0:
+            return not self._stop.wait(wait)
+        self.late += wait < -0.5 / self.fps
+        return not self._stop.is_set()
+
     def _run(self) -> None:
+        self._t0 = None
         if self.builder is not None:
             return self._run_pairs()
-        t0 = None
         frames = iter(self._frames if self._frames is not None else self._decoded)
         try:
             for frame in frames:
-                if self._stop.is_set():
+                if self._stop.is_set() or not self._due(frame.time_s):
                     return
-                if t0 is None:
-                    t0 = time.monotonic() - frame.time_s / self.speed
-                wait = t0 + frame.time_s / self.speed - time.monotonic()
-                if wait > 0:
-                    if self._stop.wait(wait):
-                        return
-                else:
-                    self.late += wait < -0.5 / self.fps
                 self._deliver(frame)
         finally:
             if self._frames is None:
@@ -170,22 +173,15 @@ class ReplaySource(Source):
 
     def _run_pairs(self) -> None:
         rec = self.recording
-        t0 = None
-        for position in range(len(rec)):
-            time_s = float(rec.timestamps[position] - rec.timestamps[0])
-            if t0 is None:
-                t0 = time.monotonic() - time_s / self.speed
-            pair = self._pairs[position] if self._pairs is not None else rec.read_pair(position)
-            if pair is None or self._stop.is_set():
-                return
-            wait = t0 + time_s / self.speed - time.monotonic()
-            if wait > 0:
-                if self._stop.wait(wait):
+        try:
+            for position in range(len(rec)):
+                pair = self._pairs[position] if self._pairs is not None else rec.read_pair(position)
+                time_s = float(rec.timestamps[position] - rec.timestamps[0])
+                if pair is None or not self._due(time_s):
                     return
-            else:
-                self.late += wait < -0.5 / self.fps
-            self._deliver_pair(int(rec.frame_numbers[position]), time_s, *pair)
-        self._pairs = None
+                self._deliver_pair(int(rec.frame_numbers[position]), time_s, *pair)
+        finally:
+            self._pairs = None
 
     def describe(self) -> dict:
         return {**super().describe(), "recording": str(self.recording.path), "layout": self.recording.kind,
