@@ -48,4 +48,5 @@ class StereoBuildStage:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5)
+        if self._thread.ident is not None:  # started (a capture may fail before it starts the stage)
+            self._thread.join(timeout=5)
