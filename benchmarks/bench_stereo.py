@@ -86,24 +86,16 @@ MOTIONS = {  # the subject at 1.45 m puts the forearms at 1.1-1.3 m, the issue's
     "0.3 Hz twist": {"frames": 120, "parametric.twist_hz": 0.3, "parametric.distance_m": 1.45},
     "no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0, "parametric.distance_m": 1.45},
 }
-# Context for the ratio: the RGB-D model's depth noise is independent per pixel by default, which the HCH
-# neighbourhood's plane averages down to ~0.5 mm at the flow ends; real RGB-D sensors match windows (9x9 in a
-# Kinect v1) and their neighbouring pixels share errors. This variant keeps sigma_z = k z^2 but correlates it
-# like such a window (Gaussian sigma 1.5 px: neighbour correlation 0.9, that of a 9-pixel box).
-CORRELATED = "RGB-D, depth noise correlated (1.5 px)"
-CORRELATED_SETTINGS = {"sensor.depth_noise_correlation_px": 1.5}
-
-
 def synthetic() -> dict:
-    """Each motion rendered as RGB-D (default and correlated depth noise) and as stereo (B = 0.12 m); markers by
-    ``track`` on the first, twist by ``run`` (each sensor with its own defaults) on all."""
+    """Each motion rendered as RGB-D (the default sensor: depth noise correlated over ~2 px, as a window-matching
+    sensor's) and as stereo (B = 0.12 m); markers by ``track`` on the first motion, twist by ``run`` (each sensor
+    with its own defaults) on all."""
     res = {}
     for k, (motion_name, motion) in enumerate(MOTIONS.items()):
         suffix = "" if k == 0 else "-" + motion_name.split(" ")[0]
         rgbd = recording("stereo-vs-rgbd-rgbd" + suffix, **motion)
         stereo = recording("stereo-vs-rgbd-stereo" + suffix, stereo=True, baseline_m=0.12, **motion)
-        correlated = recording("stereo-vs-rgbd-rgbd-correlated" + suffix, **motion, **CORRELATED_SETTINGS)
-        for name, path in (("RGB-D", rgbd), ("stereo B=0.12 m", stereo), (CORRELATED, correlated)):
+        for name, path in (("RGB-D", rgbd), ("stereo B=0.12 m", stereo)):
             config = load_session_config(path / "markers.toml")
             truth = SynthTruth(path)
             entry = res.setdefault(motion_name, {}).setdefault(name, {})
@@ -147,18 +139,16 @@ def main() -> int:
     rows = []
     for motion_name, by_sensor in results["synthetic"].items():
         ref = by_sensor["RGB-D"]["twist"]
-        ref_c = by_sensor[CORRELATED]["twist"]
         for name, r in by_sensor.items():
             for link, t in r["twist"].items():
                 ratio = t["rate_rmse_deg"] / ref[link]["rate_rmse_deg"]
-                ratio_c = t["rate_rmse_deg"] / ref_c[link]["rate_rmse_deg"]
                 rows.append((motion_name, name, link, f"{100 * t['direction_accuracy']:.1f} %"
                              if t["frames_true_rate_ge_1"] else "-", f"{t['rate_rmse_deg']:.2f}",
-                             f"{ratio:.2f}x", f"{ratio_c:.2f}x", f"{t['window_error_median_deg']:.1f}",
-                             f"{t['max_abs_twist_deg']:.1f}"))
+                             f"{ratio:.2f}x", f"{t['window_error_median_deg']:.1f}",
+                             f"{t['max_abs_twist_deg']:.1f}" if motion_name.startswith("no twist") else "-"))
     print()
     print(table(rows, ("motion", "sensor", "link", "direction ok", "rate RMSE deg/frame", "vs RGB-D",
-                       "vs correlated RGB-D", "1-s window error deg", "max |twist| deg")))
+                       "1-s window error deg", "max |twist| deg")))
     return 0
 
 
