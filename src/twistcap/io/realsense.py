@@ -295,7 +295,7 @@ class RealSenseRecording(Recording):
         self._cursor: tuple | None = None
         # Close a playback left open when the interpreter exits: librealsense aborts the process otherwise.
         self._open_players: set = set()
-        weakref.finalize(self, _stop_players, self._open_players, os.getpid())
+        weakref.finalize(self, _stop_players, self._open_players)
         super().__init__(path, camera, fps, np.asarray(numbers), np.asarray(stamps))
 
     class _player:
@@ -356,11 +356,7 @@ class RealSenseRecording(Recording):
             player.__exit__(None, None, None)
 
 
-def _stop_players(players: set, owner: int) -> None:
-    if os.getpid() != owner:
-        # A forked child (a decoder or link process) that collects the recording must not touch the parent's
-        # playback: librealsense's threads are not in the child, and stopping waits for them forever.
-        return
+def _stop_players(players: set) -> None:
     for player in list(players):
         try:
             player.__exit__(None, None, None)

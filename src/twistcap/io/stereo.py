@@ -101,8 +101,5 @@ class StereoRecording(Recording):
                 raise InputError(f"{f}: image is {img.shape[1]}x{img.shape[0]}, stereo.yaml says {w}x{h}")
         return left, right
 
-    def pair_name(self, position: int) -> str:
-        return str(self._lefts[position])
-
     def _load(self, position: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.builder.build(*self.read_pair(position), self.pair_name(position))
+        return self.builder.build(*self.read_pair(position), str(self._lefts[position]))
