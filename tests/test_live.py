@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,6 +18,7 @@ import numpy as np
 import pytest
 
 from twistcap import InputError, load_config, open_recording, run
+from twistcap._stop import stop_on_signals
 from twistcap.cli import main
 from twistcap.evaluation import evaluate
 from twistcap.live import LatestSlot, ReplaySource, capture
@@ -168,8 +171,26 @@ def _wait_for_rows(out: Path, proc: subprocess.Popen, timeout: float = 60.0, *, 
     raise AssertionError("no rows appeared")
 
 
-@pytest.mark.parametrize("command", ["live", "run"])
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_either_signal_sets_the_stop_flag_and_a_second_ctrl_c_interrupts(signum):
+    """The one handler that every command's stop goes through (so the commands below need one signal each)."""
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers are installed from the main thread only")
+    before = signal.getsignal(signum)
+    with stop_on_signals() as stop:
+        assert not stop.is_set()
+        os.kill(os.getpid(), signum)
+        assert stop.wait(5.0)
+        if signum == signal.SIGINT:
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signum)
+                time.sleep(5.0)  # the handler raises in this thread at its next bytecode
+        else:
+            os.kill(os.getpid(), signum)  # a second SIGTERM: still only the flag
+    assert signal.getsignal(signum) is before
+
+
+@pytest.mark.parametrize(("command", "signum"), [("live", signal.SIGINT), ("run", signal.SIGTERM)])
 def test_a_signal_mid_capture_keeps_every_processed_frame(long_recording, tmp_path, command, signum):
     out = tmp_path / "out"
     source = [f"replay:{long_recording}", "--speed", "0.5"] if command == "live" else [str(long_recording)]
@@ -277,6 +298,7 @@ def test_bad_sources_are_one_line_and_exit_2(replay_recording, tmp_path, capsys,
 
 WARMED_UP_CAPTURE = """
 import sys
+import threading
 from pathlib import Path
 import numba
 from twistcap import load_config, open_recording
