@@ -178,6 +178,26 @@ def test_sampling_spacing_texture_and_region():
     assert len(sample_markers(ff, np.zeros_like(mask), config)) == 0
 
 
+def test_texture_scores_at_a_boxs_border_are_the_images_own():
+    """A link's box cuts through the sleeve's print. Scored on the crop alone, OpenCV mirrored the image at the
+    crop's edge and a straight edge there became a chevron, a corner: on the two-arm scene's first frame a
+    border pixel scored 88 against the forearm's 46 inside, and the sampling floor, relative to the best score,
+    rose with it."""
+    from twistcap.flow.sample import texture_score
+
+    H, W = 60, 80
+    v, u = np.mgrid[0:H, 0:W]
+    edge = 1.0 / (1.0 + np.exp(-(u + 0.5 * v - 45.0) / 2.0))  # one straight, oblique, soft edge: no corner
+    light = np.rint(40 + 160 * edge).astype(np.uint8)
+    colors = np.stack([light, np.full_like(light, 128), np.full_like(light, 128)], axis=-1)
+    ff = types.SimpleNamespace(colors=colors, points=np.zeros((H, W, 3), np.float32))
+    whole = texture_score(ff, (0, W, 0, H))
+    u0, u1, v0, v1 = 20, 50, 10, 40  # a box whose borders cross the edge
+    np.testing.assert_allclose(texture_score(ff, (u0, u1, v0, v1)), whole[v0:v1, u0:u1], rtol=1e-4, atol=1e-4)
+    crop_alone = cv2.cornerMinEigenVal(light[v0:v1, u0:u1].astype(np.float32) / 255.0, 5, 3) / 5e-4
+    assert crop_alone.max() > 5 * whole[v0:v1, u0:u1].max()  # what the crop alone made of it
+
+
 def _forearm_pairs(path, pairs):
     rec, truth = open_recording(path), SynthTruth(path)
     for a, b in pairs:

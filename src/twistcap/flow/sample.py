@@ -21,9 +21,15 @@ def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weigh
     face scores below 0.1, a printed sleeve 1-20). Shape (``shape_weight`` > 0): the same for the surface
     relief in millimetres (smoothed depth minus its local mean, zero across depth edges), over 1 mm^2.
     """
+    # Computed on the box grown by the operators' reach, so that the points at its border see the image around
+    # them: OpenCV mirrors a crop at its edges, and a mirrored edge is a corner (a chevron) to the tensor.
     u0, u1, v0, v1 = bbox
-    light = ff.colors[v0:v1, u0:u1, 0].astype(np.float32) / 255.0
-    score = cv2.cornerMinEigenVal(light, block, 3) / 5e-4
+    H, W = ff.colors.shape[:2]
+    m = block // 2 + 2
+    pu0, pu1, pv0, pv1 = max(u0 - m, 0), min(u1 + m, W), max(v0 - m, 0), min(v1 + m, H)
+    inner = (slice(v0 - pv0, v1 - pv0), slice(u0 - pu0, u1 - pu0))
+    light = ff.colors[pv0:pv1, pu0:pu1, 0].astype(np.float32) / 255.0
+    score = cv2.cornerMinEigenVal(light, block, 3)[inner] / 5e-4
     if shape_weight > 0:
         z = ff.points[v0:v1, u0:u1, 2]
         valid = np.isfinite(z)
