@@ -360,7 +360,9 @@ def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
     LK.masked_lk(T, gx, gy, I, ffa.points, px.astype(np.int64), init, 6, 0.012, 12, 0.01, 1.0, out_w, ok_w, True,
                 motion, k, surfaces, True, True)
     np.testing.assert_array_equal(ok_w, ok_w_ref)
-    np.testing.assert_allclose(out_w[ok_w], ref_w[ok_w], atol=1e-5)
+    # Each run stops once a step is below 0.01 px; the twins' rounding can let one take a step more (9e-5 px on
+    # 2 of these 98 coordinates), so they agree to a tenth of that step, not to the last digit.
+    np.testing.assert_allclose(out_w[ok_w], ref_w[ok_w], atol=1e-3)
     assert ok_w.sum() > 30 and not np.allclose(out_w[ok_w & ok_s], out_s[ok_w & ok_s])
     # converges onto the true end point
     assert np.median(np.linalg.norm(out[ok] - project(end, rec.camera)[ok], axis=1)) < 0.3
