@@ -161,6 +161,9 @@ class FlowConfig:
     lk_mask: Literal["auto", "surface", "symmetric"] = "auto"  # Lucas-Kanade window: same-surface pixels, and
     #                   (symmetric) their mirror images too (flow/lk.py); auto: symmetric on RGB-D, surface on stereo
     lk_warp: bool = True  # Lucas-Kanade windows follow the predicted motion of the surface across them
+    lk_warp_radius_m: float = 0.024  # ... lifted onto the surface fitted within this radius of their centre (twice
+    #                   the HCH radius: a 12 mm neighbourhood holds one or two of a window-matching sensor's
+    #                   independent depth errors, too few for the surface's shape; docs/method.md)
     lk_gain: bool = True  # ... and compare contrast-normalised windows (shading changes as a limb turns)
     lk_depth_jump_m: float = 0.0  # no Lucas-Kanade where its window spans a larger depth range (0: always)
     stereo_lk_half_window_px: int = 4  # stereo: slanted-window disparity refinement at the flow ends ...
@@ -168,7 +171,7 @@ class FlowConfig:
 
     def __post_init__(self) -> None:
         check_positive(self, "spacing_px", "max_markers", "search_radius_m", "coarse_step_px",
-                  "stereo_lk_half_window_px", "stereo_lk_depth_tol_m")
+                  "stereo_lk_half_window_px", "stereo_lk_depth_tol_m", "lk_warp_radius_m")
         if not 0 < self.ratio <= 1:
             raise InputError(f"flow.ratio: must be in (0, 1], got {self.ratio}")
 

@@ -12,6 +12,8 @@ noise of some fifty points; the planes are fitted with the noise along the rays,
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 
@@ -78,6 +80,8 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     valid = ca.ok[slots_a].copy()
     desc_a = np.ascontiguousarray(ca.store[slots_a])
     surfaces_a, start = _fit_surfaces(ff_a, pixels, hc, ff_a.rays[pixels[:, 1], pixels[:, 0]])
+    if config.lk_warp and config.lk_warp_radius_m != hc.radius_m:
+        surfaces_a = _warp_surfaces(ff_a, pixels, config)
     if predicted is None and motion is not None:
         predicted = start @ motion[:3, :3].T + motion[:3, 3]
     pred = start if predicted is None else np.asarray(predicted, dtype=np.float64)
@@ -154,6 +158,13 @@ def _fit_surfaces(ff: FlowFrame, pixels: np.ndarray, hch, rays: np.ndarray) -> t
     SK.fit_surfaces(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
                     np.ascontiguousarray(rays, dtype=np.float64), hch.radius_m, hch.min_points, surfaces, lifted)
     return surfaces, lifted
+
+
+def _warp_surfaces(ff: FlowFrame, pixels: np.ndarray, config: FlowConfig) -> np.ndarray:
+    """The quadric surfaces (N, 15) that Lucas-Kanade's windows are warped on, fitted within
+    ``lk_warp_radius_m`` of each whole pixel (N, 2)."""
+    hch = replace(config.hch, radius_m=config.lk_warp_radius_m)
+    return _fit_surfaces(ff, pixels, hch, ff.rays[pixels[:, 1], pixels[:, 0]])[0]
 
 
 def _lift(ff: FlowFrame, pixels: np.ndarray, rays: np.ndarray, hch) -> np.ndarray:
@@ -336,8 +347,7 @@ def _masked_back(ff_a: FlowFrame, ff_b: FlowFrame, ends: np.ndarray, initial: np
     ok = np.zeros(len(ends), dtype=np.bool_)
     m, k, use = warp
     a = anchor.astype(np.int64)
-    surfaces_b = _fit_surfaces(ff_b, a, config.hch, ff_b.rays[a[:, 1], a[:, 0]])[0] if use else \
-        np.full((len(ends), SK.SURFACE_SIZE), np.nan)
+    surfaces_b = _warp_surfaces(ff_b, a, config) if use else np.full((len(ends), SK.SURFACE_SIZE), np.nan)
     LK.masked_lk(template, gx, gy, image, ff_b.points, anchor.astype(np.int64), np.ascontiguousarray(start), half,
                 config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue, back, ok, _symmetric(ff_a, config), m, k,
                 surfaces_b, use, config.lk_gain)
