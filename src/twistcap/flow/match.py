@@ -79,9 +79,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     ca = ff_a.cache
     valid = ca.ok[slots_a].copy()
     desc_a = np.ascontiguousarray(ca.store[slots_a])
-    surfaces_a, start = _fit_surfaces(ff_a, pixels, hc, ff_a.rays[pixels[:, 1], pixels[:, 0]])
-    if config.lk_warp and config.lk_warp_radius_m != hc.radius_m:
-        surfaces_a = _warp_surfaces(ff_a, pixels, config)
+    start = _lift(ff_a, pixels, ff_a.rays[pixels[:, 1], pixels[:, 0]], hc)
     if predicted is None and motion is not None:
         predicted = start @ motion[:3, :3].T + motion[:3, 3]
     pred = start if predicted is None else np.asarray(predicted, dtype=np.float64)
@@ -114,7 +112,7 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     # 2. Below the grid step: Lucas-Kanade from the HCH match, kept when it retraces its steps.
     if config.refine == "lk" and valid.any():
         lk_uv, lk_ok, edge = _refine_lk(ff_a, ff_b, pixels, end_uv, valid, config,
-                                        pred_uv if predicted is not None else None, camera, motion, surfaces_a)
+                                        pred_uv if predicted is not None else None, camera, motion)
         end_uv = np.where(lk_ok[:, None], lk_uv, end_uv)
         accepted |= lk_ok
         valid &= ~edge
@@ -255,8 +253,8 @@ def lk_half_window(ff: FlowFrame, config: FlowConfig, depth_m: float) -> int:
 
 
 def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.ndarray, valid: np.ndarray,
-               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None,
-               start_surfaces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               config: FlowConfig, pred_uv: np.ndarray | None, camera: CameraModel, motion: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Lucas-Kanade on the lightness plane, started at the HCH match, and back again from where it ends.
 
     HCH decides which surface point it is (rotation invariant, with shape); Lucas-Kanade locates it to a
@@ -287,7 +285,7 @@ def _refine_lk(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, end_uv: np.
     refined = np.empty((len(sel), 2))
     status = np.zeros(len(sel), dtype=np.bool_)
     m, k, warp = _window_warp(camera, motion, config)
-    surfaces_a = np.ascontiguousarray(start_surfaces[sel]) if warp else np.full((len(sel), SK.SURFACE_SIZE), np.nan)
+    surfaces_a = _warp_surfaces(ff_a, pixels[sel], config) if warp else np.full((len(sel), SK.SURFACE_SIZE), np.nan)
     LK.masked_lk(template, gx, gy, image, ff_a.points, pixels[sel].astype(np.int64),
                 np.ascontiguousarray(end_uv[sel]), half, config.hch.radius_m, 10, 0.02, config.lk_min_eigenvalue,
                 refined, status, _symmetric(ff_a, config), m, k, surfaces_a, warp,
