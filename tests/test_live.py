@@ -298,7 +298,6 @@ def test_bad_sources_are_one_line_and_exit_2(replay_recording, tmp_path, capsys,
 
 WARMED_UP_CAPTURE = """
 import sys
-import threading
 from pathlib import Path
 import numba
 from twistcap import load_config, open_recording

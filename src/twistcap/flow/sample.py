@@ -23,15 +23,16 @@ def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weigh
     """
     # Computed on the box grown by the operators' reach, so that the points at its border see the image around
     # them: OpenCV mirrors a crop at its edges, and a mirrored edge is a corner (a chevron) to the tensor.
+    # The relief's smoothing (Gaussian 1.5 px, 9-px box and extrema) reaches about 12 px further.
     u0, u1, v0, v1 = bbox
     H, W = ff.colors.shape[:2]
-    m = block // 2 + 2
+    m = block // 2 + 2 + (12 if shape_weight > 0 else 0)
     pu0, pu1, pv0, pv1 = max(u0 - m, 0), min(u1 + m, W), max(v0 - m, 0), min(v1 + m, H)
     inner = (slice(v0 - pv0, v1 - pv0), slice(u0 - pu0, u1 - pu0))
     light = ff.colors[pv0:pv1, pu0:pu1, 0].astype(np.float32) / 255.0
-    score = cv2.cornerMinEigenVal(light, block, 3)[inner] / 5e-4
+    score = cv2.cornerMinEigenVal(light, block, 3) / 5e-4
     if shape_weight > 0:
-        z = ff.points[v0:v1, u0:u1, 2]
+        z = ff.points[pv0:pv1, pu0:pu1, 2]
         valid = np.isfinite(z)
         zf = np.where(valid, z, 0.0).astype(np.float32)
         w = valid.astype(np.float32)
@@ -42,7 +43,7 @@ def texture_score(ff: FlowFrame, bbox: tuple[int, int, int, int], *, shape_weigh
                                                                       np.ones((9, 9), np.uint8))
         relief[(span > 0.02) | ~valid] = 0.0
         score = score + shape_weight * cv2.cornerMinEigenVal(relief.astype(np.float32), block, 3)
-    return score
+    return score[inner]
 
 
 def surface_normals(ff: FlowFrame, pixels: np.ndarray) -> np.ndarray:
