@@ -84,10 +84,11 @@ def smallest_eigenvector(a00, a01, a02, a11, a12, a22):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _neighbours(points, u, v, radius, fx):
+def _neighbours(points, u, v, radius, fx, step=1):
     """The valid neighbours q of pixel p = (u, v) within ``radius`` metres: rows (ex, ey, ez, |e|^2, y, x) of the
     offsets e = q - p (offsets, so that the moments keep their precision) and their count. The pixel window is
-    the radius seen at p's depth; the count is 0 where p has no depth."""
+    the radius seen at p's depth, taken every ``step`` pixels in both directions (p's row and column included);
+    the count is 0 where p has no depth."""
     H, W = points.shape[0], points.shape[1]
     px, py, pz = points[v, u, 0], points[v, u, 1], points[v, u, 2]
     if not pz > 0:
@@ -96,13 +97,17 @@ def _neighbours(points, u, v, radius, fx):
     half = int(math.ceil(rho))
     r2 = radius * radius
     rho2 = rho * rho
-    side = 2 * half + 1
+    side = 2 * (half // step) + 1
     buf = np.empty((side * side, 6))
     n = 0
-    for y in range(max(v - half, 0), min(v + half + 1, H)):
-        dy = y - v
-        for x in range(max(u - half, 0), min(u + half + 1, W)):
-            dx = x - u
+    for dy in range(-(half // step) * step, half + 1, step):
+        y = v + dy
+        if y < 0 or y >= H:
+            continue
+        for dx in range(-(half // step) * step, half + 1, step):
+            x = u + dx
+            if x < 0 or x >= W:
+                continue
             if dx * dx + dy * dy > rho2:
                 continue
             ex = points[y, x, 0] - px

@@ -40,12 +40,12 @@ def _in_plane_axes(nx, ny, nz):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _neighbourhood(points, u, v, radius, fx, min_points):
-    """``_neighbours`` of pixel (u, v) and their count, the count 0 where the pixel is outside the image or has
-    fewer than ``min_points`` neighbours."""
+def _neighbourhood(points, u, v, radius, fx, min_points, step=1):
+    """``_neighbours`` of pixel (u, v), every ``step`` pixels, and their count, the count 0 where the pixel is
+    outside the image or has fewer than ``min_points`` neighbours."""
     if u < 0 or u >= points.shape[1] or v < 0 or v >= points.shape[0]:
         return np.empty((0, 6)), 0
-    buf, n = _neighbours(points, u, v, radius, fx)
+    buf, n = _neighbours(points, u, v, radius, fx, step)
     return buf, (n if n >= min_points else 0)
 
 
@@ -72,10 +72,11 @@ def _ray_plane(buf, n, px, py, pz):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
+def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted, step=1):
     """``out`` (N, 15): the quadric surface (module docstring) of the neighbourhood within ``radius`` of each
-    integer pixel (us, vs), and ``lifted`` (N, 3): where the viewing ray ``rays`` (N, 2; normalised x, y) meets its
-    plane (as :func:`lift_on_rays`); NaN where it has fewer than ``min_points`` points."""
+    integer pixel (us, vs), gathered every ``step`` pixels, and ``lifted`` (N, 3): where the viewing ray ``rays``
+    (N, 2; normalised x, y) meets its plane (as :func:`lift_on_rays`); NaN where it has fewer than ``min_points``
+    points."""
     M = np.zeros((6, 6))
     r = np.zeros(6)
     q = np.zeros(6)
@@ -84,7 +85,7 @@ def fit_surfaces(points, fx, us, vs, rays, radius, min_points, out, lifted):
     for i in range(len(us)):
         out[i, :] = np.nan
         lifted[i, 0] = lifted[i, 1] = lifted[i, 2] = np.nan
-        buf, n = _neighbourhood(points, us[i], vs[i], radius, fx, min_points)
+        buf, n = _neighbourhood(points, us[i], vs[i], radius, fx, min_points, step)
         if n == 0:
             continue
         u, v = us[i], vs[i]

@@ -148,21 +148,26 @@ def hch_flow(ff_a: FlowFrame, ff_b: FlowFrame, pixels: np.ndarray, camera: Camer
     return Flow3D(start, end, d1, valid, pixels.astype(np.float64), end_uv, start_sigma, end_sigma)
 
 
-def _fit_surfaces(ff: FlowFrame, pixels: np.ndarray, hch, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _fit_surfaces(ff: FlowFrame, pixels: np.ndarray, hch, rays: np.ndarray,
+                  step: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The local quadric surface (``_surface_kernels``) of ``ff``'s points around each (N, 2) whole pixel, (N, 15),
-    and where the viewing ``rays`` (N, 2, normalised) meet its plane, (N, 3): one neighbourhood gather for both."""
+    and where the viewing ``rays`` (N, 2, normalised) meet its plane, (N, 3): one neighbourhood gather for both,
+    of every ``step``-th pixel in each direction."""
     pixels = np.asarray(pixels, dtype=np.int64)
     surfaces, lifted = np.empty((len(pixels), SK.SURFACE_SIZE)), np.empty((len(pixels), 3))
     SK.fit_surfaces(ff.points, ff.fx, np.ascontiguousarray(pixels[:, 0]), np.ascontiguousarray(pixels[:, 1]),
-                    np.ascontiguousarray(rays, dtype=np.float64), hch.radius_m, hch.min_points, surfaces, lifted)
+                    np.ascontiguousarray(rays, dtype=np.float64), hch.radius_m, hch.min_points, surfaces, lifted, step)
     return surfaces, lifted
 
 
 def _warp_surfaces(ff: FlowFrame, pixels: np.ndarray, config: FlowConfig) -> np.ndarray:
     """The quadric surfaces (N, 15) that Lucas-Kanade's windows are warped on, fitted within
-    ``lk_warp_radius_m`` of each whole pixel (N, 2)."""
+    ``lk_warp_radius_m`` of each whole pixel (N, 2). The wider neighbourhood is gathered as sparsely as it is wider
+    than the descriptor's, so it holds about as many points: a sensor's depth errors are shared by neighbouring
+    pixels, and the full grid cost four times the points for little more averaging."""
     hch = replace(config.hch, radius_m=config.lk_warp_radius_m)
-    return _fit_surfaces(ff, pixels, hch, ff.rays[pixels[:, 1], pixels[:, 0]])[0]
+    step = max(1, round(config.lk_warp_radius_m / config.hch.radius_m))
+    return _fit_surfaces(ff, pixels, hch, ff.rays[pixels[:, 1], pixels[:, 0]], step)[0]
 
 
 def _lift(ff: FlowFrame, pixels: np.ndarray, rays: np.ndarray, hch) -> np.ndarray:
