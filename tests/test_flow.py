@@ -290,19 +290,21 @@ def _cylinder_points(fx: float = 525.0, radius: float = 0.04, depth: float = 1.0
     return np.stack([rx * t, ry * t, t], axis=-1)
 
 
-def test_the_warp_surface_follows_a_limb_curving_away_where_a_plane_does_not():
+# the descriptor's neighbourhood, to 60 deg round the flank; Lucas-Kanade's warp surface (every other pixel of 24 mm),
+# to 35 deg: further round it reaches the silhouette (45 deg: 0.5 mm, 60 deg: 3 mm; all pixels 0.2 and 0.8 mm)
+@pytest.mark.parametrize("radius, step, reach_px", [(0.012, 1, 20), (0.024, 2, 13)])
+def test_the_warp_surface_follows_a_limb_curving_away_where_a_plane_does_not(radius, step, reach_px):
     """A window at a limb's flank sees the surface curve away from its plane: the quadric fitted to the
-    neighbourhood puts each window pixel's depth on the cylinder (within 0.05 mm), where the plane is off by
-    up to 2 mm at the window's rim; kernel and NumPy reference agree."""
+    neighbourhood puts each window pixel's depth on the cylinder (within 0.1 mm), where the plane is off by
+    2 mm or more at the window's rim; kernel and NumPy reference agree."""
     points, fx, size = _cylinder_points(), 525.0, 160
-    radius = 0.012
-    us = np.arange(size // 2, size // 2 + 20, 3)  # from facing the camera to about 60 deg round the flank
+    us = np.arange(size // 2, size // 2 + reach_px, 3)  # from facing the camera round the flank
     px = np.stack([us, np.full(len(us), size // 2)], axis=1)
     rays = np.stack([(px[:, 0] - size / 2) / fx, (px[:, 1] - size / 2) / fx], axis=1)
     surfaces, lifted = _fit_surfaces(types.SimpleNamespace(points=points, fx=fx), px,
-                                     HCHConfig(radius_m=radius, min_points=10), rays)
+                                     HCHConfig(radius_m=radius, min_points=10), rays, step)
     np.testing.assert_allclose(lifted[:, :2] / lifted[:, 2:], rays, atol=1e-12)  # on its ray, near the surface:
-    np.testing.assert_allclose(lifted[:, 2], points[px[:, 1], px[:, 0], 2], atol=1e-3)  # its plane's sagitta
+    np.testing.assert_allclose(lifted[:, 2], points[px[:, 1], px[:, 0], 2], atol=1e-3 * (radius / 0.012) ** 2)  # sagitta
     assert np.isfinite(surfaces).all()
     worst_quadric = worst_plane = 0.0
     for (u, v), s in zip(px, surfaces):
@@ -317,8 +319,8 @@ def test_the_warp_surface_follows_a_limb_curving_away_where_a_plane_does_not():
         plane = (s[:3] @ s[3:6]) / (rays @ s[3:6])
         worst_quadric = max(worst_quadric, np.max(np.abs(quadric - true[near])))
         worst_plane = max(worst_plane, np.max(np.abs(plane - true[near])))
-    assert worst_quadric < 5e-5  # measured: 0.008 mm
-    assert worst_plane > 1e-3  # measured: 1.9 mm
+    assert worst_quadric < 1e-4  # measured: 0.008 mm (12 mm), 0.07 mm (24 mm, every other pixel)
+    assert worst_plane > 1e-3  # measured: 1.7 mm, 2.0 mm
 
 
 def test_lucas_kanade_kernels_match_numpy_reference(marker_recording):
