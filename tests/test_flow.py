@@ -296,7 +296,7 @@ def _cylinder_points(fx: float = 525.0, radius: float = 0.04, depth: float = 1.0
 def test_the_warp_surface_follows_a_limb_curving_away_where_a_plane_does_not(radius, step, reach_px):
     """A window at a limb's flank sees the surface curve away from its plane: the quadric fitted to the
     neighbourhood puts each window pixel's depth on the cylinder (within 0.1 mm), where the plane is off by
-    2 mm or more at the window's rim; kernel and NumPy reference agree."""
+    about 2 mm at the window's rim; kernel and NumPy reference agree."""
     points, fx, size = _cylinder_points(), 525.0, 160
     us = np.arange(size // 2, size // 2 + reach_px, 3)  # from facing the camera round the flank
     px = np.stack([us, np.full(len(us), size // 2)], axis=1)
