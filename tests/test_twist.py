@@ -96,6 +96,23 @@ def test_measured_angle_rejects_wrong_flows(rng):
     assert np.isnan(fit_twist(pts[:5], end[:5], np.array([1.0, 0.0, 0.0]), CONFIG).rate_rad)  # too few flows
 
 
+def test_the_motion_is_drawn_from_the_trusted_flows_and_the_others_join_it(rng):
+    """Half the flows turn with the limb (4 deg); the other half, on a surface that slides past it, follow another
+    motion. Drawn from the trusted half, RANSAC takes the limb's motion and the others stay out; too few trusted
+    flows give no rate at all."""
+    pts, _, axis_pt = limb_surface(n=300, seed=7)
+    R = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(4.0))
+    end = (pts - axis_pt) @ R.T + axis_pt + rng.normal(0, 0.0003, pts.shape)
+    other = np.arange(len(pts)) >= 150
+    end[other] = pts[other] + [0.0, 0.012, 0.0]  # sliding past, 12 mm a frame
+    fit = fit_twist(pts, end, np.array([1.0, 0.0, 0.0]), CONFIG, trusted=~other)
+    assert np.degrees(fit.rate_rad) == pytest.approx(4.0, abs=0.2)
+    assert not fit.inliers[other].any()
+    few = np.zeros(len(pts), dtype=bool)
+    few[:CONFIG.min_flows - 1] = True
+    assert np.isnan(fit_twist(pts, end, np.array([1.0, 0.0, 0.0]), CONFIG, trusted=few).rate_rad)
+
+
 def _along_ray_noise(points, sigma, rng):
     """Move points along their viewing rays by N(0, sigma) metres (a depth sensor's error; sigma a number or
     one per point)."""
@@ -271,7 +288,7 @@ def test_limb_axis_from_surface_normals_ignores_the_outline(rng):
     assert np.array_equal(surface_axis(normals[:10], marker_axis), marker_axis)  # too few: the markers
 
 
-def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_it(rng):
+def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_and_in_front_of_it(rng):
     """A forearm lying against the torso: the visible half of a tapered elliptic cylinder (36 x 28 mm, turned
     and tilted), and beside it as many points of a torso-like surface (curving gently, normals towards the
     camera), all within the link's selection box. Noisy points and normals, as the HCH planes give them. The
@@ -304,6 +321,25 @@ def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_it(rng):
     assert keep[300:].mean() < 0.05
     off = on_axis - centre
     assert np.linalg.norm(off - (off @ axis) * axis) < 0.006
+    # A surface in front of the limb (the torso, seen past the forearm at the serve), facing the camera: the
+    # normal lines of its points right in front of the axis pass through it, but 4-6 cm behind themselves, where
+    # the limb's own meet it at the limb's radius.
+    front = centre + rng.uniform(-0.1, 0.1, (150, 1)) * axis + rng.uniform(-0.012, 0.012, (150, 1)) * u \
+        - rng.uniform(0.045, 0.06, (150, 1)) * w
+    points2 = np.concatenate([limb, front]) + rng.normal(0, 0.0007, (450, 3))
+    normals2 = normalize(np.concatenate([limb_n, np.tile(-w, (150, 1))]) + rng.normal(0, 0.03, (450, 3)))
+    keep, _ = on_limb(points2, normals2, axis, 0.010)
+    assert keep[:300].mean() > 0.95
+    assert keep[300:].mean() < 0.05
+    # Normals noisier than the tolerance drop many of the limb's own points; the shell that the kept ones draw
+    # about the axis takes them back, and not the torso beside it.
+    from twistcap.twist.select import limb_shell
+
+    noisy = normalize(np.concatenate([limb_n, torso_n]) + rng.normal(0, 0.25, (600, 3)))
+    keep, on_axis = on_limb(points, noisy, axis, 0.010)
+    shell = limb_shell(points, axis, on_axis, keep, 0.005)
+    assert keep[:300].mean() < 0.8  # measured: 0.72
+    assert shell[:300].mean() > 0.95 and shell[300:].mean() < 0.05  # measured: 0.97, 0.01
     # Without a limb there is no axis to find: a flat patch's normal lines are parallel.
     flat = centre + rng.uniform(-0.1, 0.1, (200, 1)) * axis + rng.uniform(-0.05, 0.05, (200, 1)) * u
     keep, on_axis = on_limb(flat, normalize(np.tile(-w, (200, 1)) + rng.normal(0, 0.03, (200, 3))), axis, 0.010)

@@ -240,8 +240,9 @@ class TwistConfig:
     max_lateral_filtered_m: float = 0.08  # ... or this far with the limb filter on (it removes what a wider box
     #                     lets in; the markers sit on the limb's flank when the arm turns away from the camera)
     limb_filter: Literal["auto", "on", "off"] = "auto"  # ... and only points whose normal lines pass within
-    #                     limb_tolerance_m of a common limb axis (twist.select.limb_surface: drops the torso beside
-    #                     a forearm); auto: on for RGB-D, off on stereo (its normals are too noisy: docs/benchmarks.md)
+    #                     limb_tolerance_m of a common limb axis at the limb's radius, and the points on the shell
+    #                     they draw about it (twist.select.limb_surface, limb_shell: drops the torso beside or in
+    #                     front of a forearm); auto: on for RGB-D, off on stereo (its normals are too noisy)
     limb_tolerance_m: float = 0.010
     limb_radius_m: tuple[float, float] = (0.015, 0.075)  # ... at a distance in this range behind the surface
     min_flows: int = 40  # fewer accepted flows: the rate is not estimated (20-39 flows on the tennis serve:

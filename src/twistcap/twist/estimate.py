@@ -112,7 +112,7 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
               start_sigma: np.ndarray | None = None, end_sigma: np.ndarray | None = None,
               profile: tuple[np.ndarray, np.ndarray] | None = None,
               recent_depth_weights: Sequence[float] = (),
-              start_variance_ratio: np.ndarray | None = None) -> TwistFit:
+              start_variance_ratio: np.ndarray | None = None, trusted: np.ndarray | None = None) -> TwistFit:
     """Twist increment about unit ``axis`` (the link direction at the first frame) from flows (N, 3) -> (N, 3).
 
     RANSAC over triples picks the dominant rigid motion (the limb, not a neighbouring segment or a stray
@@ -125,12 +125,18 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     that recent fits' residuals gave (``TwistFit.depth_weight``), pooled with this fit's own where
     ``config.depth_weight`` is automatic (:func:`refine_joint`). ``start_variance_ratio`` (N,): each start depth's
     variance against a raw depth's (1; less where earlier frames were fused in, :mod:`twistcap.twist.tracker`).
+    ``trusted`` (N,) bool: the flows RANSAC draws and scores its motions from, at least ``min_flows`` of them
+    (the others join as inliers of the motion it finds); all where None.
     """
     n = len(start)
     if n < config.min_flows:
         return _NO_FIT
     rng = np.random.default_rng(0) if rng is None else rng
-    triples, probe = random_samples(n, rng)
+    pool = np.flatnonzero(trusted) if trusted is not None else np.arange(n)
+    if len(pool) < config.min_flows:  # the trusted flows alone must be enough, as if the others were not there
+        return _NO_FIT
+    triples, probe = random_samples(len(pool), rng)
+    triples, probe = pool[triples], pool[probe]
     start = np.ascontiguousarray(start, dtype=np.float64)
     end = np.ascontiguousarray(end, dtype=np.float64)
     R, t, inliers = robust_rigid_kernel(start, end, triples, probe, 1.5 * config.inlier_m, config.inlier_m,

@@ -172,6 +172,12 @@ def limb_surface(points: np.ndarray, normals: np.ndarray, axis: np.ndarray, tole
         on = supporters(centre)
     if on.sum() < min_points:
         return ok, unknown
+    # A surface in front of the limb (the torso, at the serve) has normal lines through the axis too, but meets it
+    # farther behind itself than the limb's radius: the supporters must agree on that radius.
+    distance = np.linalg.norm(P - centre, axis=1)
+    on &= np.abs(distance - float(np.median(distance[on]))) <= tolerance_m
+    if on.sum() < min_points:
+        return ok, unknown
     keep[np.nonzero(ok)[0][on]] = True
     return keep, basis @ centre + along * axis
 
@@ -187,3 +193,17 @@ def normal_line_peak_reference(P: np.ndarray, N: np.ndarray, radii: np.ndarray, 
     grid = np.bincount(np.ravel_multi_index(ij.T, shape), minlength=shape[0] * shape[1]).reshape(shape)
     peak = np.unravel_index(np.argmax(uniform_filter(grid.astype(np.float64), size=3, mode="constant")), shape)
     return votes.min(axis=0) + (np.array(peak) + 0.5) * cell
+
+
+def limb_shell(points: np.ndarray, axis: np.ndarray, centre: np.ndarray, on_limb: np.ndarray,
+               margin_m: float) -> np.ndarray:
+    """(N,) bool: the points (N, 3) on the shell that the limb's points (``on_limb``, from :func:`limb_surface`)
+    draw about its axis line (unit ``axis`` through ``centre``), their 5th to 95th percentile of distance from it
+    widened by ``margin_m``: the limb's own points whose normals the depth noise tilted past the tolerance, not
+    the torso beside it. ``on_limb`` itself where the axis is unknown."""
+    if not np.isfinite(centre).all() or on_limb.sum() < 3:
+        return on_limb.copy()
+    d = np.asarray(points, dtype=np.float64) - centre
+    distance = np.linalg.norm(d - np.outer(d @ axis, axis), axis=1)
+    inner, outer = np.percentile(distance[on_limb], [5.0, 95.0])
+    return on_limb | ((distance >= inner - margin_m) & (distance <= outer + margin_m))

@@ -29,7 +29,7 @@ from ..markers import located
 from ..types import CameraModel, Flow3D, Frame, MarkerObservation
 from .estimate import TwistFit, fit_twist, vote
 from .link import link_frame, link_motion
-from .select import flow_roi, limb_surface, link_region
+from .select import flow_roi, limb_shell, limb_surface, link_region
 
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
@@ -85,6 +85,7 @@ class _Sample:
     pixels: np.ndarray  # (M, 2) int
     axis: np.ndarray  # (3,) unit
     centre: np.ndarray  # (3,) a point on the axis (NaN if unknown)
+    trusted: np.ndarray | None = None  # (M,) bool: on the limb by their normals (the rest by the shell); None: all
 
 
 class LimbModel:
@@ -307,16 +308,17 @@ class LinkTwist:
             normals = surface_normals(ff, markers)
             marker_axis = normalize(ends[1] - ends[0])
             axis = self.limb.axis(marker_axis)
-            centre, limb_normals = None, normals
+            centre, limb_normals, trusted = None, normals, None
             if len(markers):
                 points = ff.points[markers[:, 1], markers[:, 0]]
                 on_limb, centre = limb_surface(points, normals, axis, self.config.limb_tolerance_m,
                                                self.config.limb_radius_m)
                 limb_normals = normals[on_limb]  # the axis comes from the limb's own surface in any case
                 if self.config.limb_filter == "on":  # keep the limb's own surface (drops the torso's points)
-                    markers, normals = markers[on_limb], normals[on_limb]
+                    shell = limb_shell(points, axis, centre, on_limb, 0.5 * self.config.limb_tolerance_m)
+                    markers, normals, trusted = markers[shell], normals[shell], on_limb[shell]
             self.limb.add(ends, ff.time_s, limb_normals, centre)
-            self._samples[key] = _Sample(markers, self.limb.axis(marker_axis), self.limb.centre(ends[0]))
+            self._samples[key] = _Sample(markers, self.limb.axis(marker_axis), self.limb.centre(ends[0]), trusted)
             keep = self.keyframe.ff.index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
                 self._samples.pop(next(k for k in self._samples if k != keep))
@@ -345,8 +347,10 @@ class LinkTwist:
         if self.config.profile == "linear" and v.any():
             profile = (centre, _fractions(flow.start[v], A0, B0, sample.axis))
         start, variance = self._remembered_depths(a.ff.index, flow.start[v])
+        trusted = sample.trusted[::stride][v] if sample.trusted is not None else None
         fit = fit_twist(start, flow.end[v], sample.axis, self.config, **_depth_sigmas(flow), profile=profile,
-                        recent_depth_weights=tuple(self._depth_weights), start_variance_ratio=variance)
+                        recent_depth_weights=tuple(self._depth_weights), start_variance_ratio=variance,
+                        trusted=trusted)
         if math.isfinite(fit.depth_weight):
             self._depth_weights.append(fit.depth_weight)
         distal = self.limb.distal(fit.rate_rad, fit.mean_fraction)
