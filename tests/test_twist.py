@@ -98,8 +98,8 @@ def test_measured_angle_rejects_wrong_flows(rng):
 
 def test_the_motion_is_drawn_from_the_trusted_flows_and_the_others_join_it(rng):
     """Half the flows turn with the limb (4 deg); the other half, on a surface that slides past it, follow another
-    motion. Drawn from the trusted half, RANSAC takes the limb's motion and the others stay out; too few trusted
-    flows give no rate at all."""
+    motion. Drawn from the trusted half, RANSAC takes the limb's motion and the others stay out. Fewer trusted
+    flows than ``min_flows`` are enough to draw from; fewer than ``min_trusted_flows`` give no rate at all."""
     pts, _, axis_pt = limb_surface(n=300, seed=7)
     R = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(4.0))
     end = (pts - axis_pt) @ R.T + axis_pt + rng.normal(0, 0.0003, pts.shape)
@@ -109,7 +109,10 @@ def test_the_motion_is_drawn_from_the_trusted_flows_and_the_others_join_it(rng):
     assert np.degrees(fit.rate_rad) == pytest.approx(4.0, abs=0.2)
     assert not fit.inliers[other].any()
     few = np.zeros(len(pts), dtype=bool)
-    few[:CONFIG.min_flows - 1] = True
+    few[:CONFIG.min_trusted_flows] = True  # fewer trusted flows than min_flows, but enough to draw from
+    assert np.degrees(fit_twist(pts, end, np.array([1.0, 0.0, 0.0]), CONFIG, trusted=few).rate_rad) == \
+        pytest.approx(4.0, abs=0.2)
+    few[CONFIG.min_trusted_flows - 1] = False
     assert np.isnan(fit_twist(pts, end, np.array([1.0, 0.0, 0.0]), CONFIG, trusted=few).rate_rad)
 
 

@@ -247,6 +247,8 @@ class TwistConfig:
     limb_radius_m: tuple[float, float] = (0.015, 0.075)  # ... at a distance in this range behind the surface
     min_flows: int = 40  # fewer accepted flows: the rate is not estimated (20-39 flows on the tennis serve:
     #                     rate errors 2-3x those of the frames with more; docs/benchmarks.md)
+    min_trusted_flows: int = 20  # ... of which at least this many on the limb by their normals (the limb filter's
+    #                     trusted flows, which RANSAC draws its motions from)
     inlier_m: float = 0.002  # rigid-fit residual floor for inliers (metres)
     inlier_sigma: float = 2.5  # ... or this many robust standard deviations, if larger
     fit_space: Literal["auto", "3d", "joint"] = "auto"  # rigid fit of the flows: 3D Kabsch, or joint with
@@ -277,8 +279,8 @@ class TwistConfig:
     vote_angle_deg: float = 3.0  # vote: rotation credited per frame (the paper's constant)
 
     def __post_init__(self) -> None:
-        check_positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "inlier_m", "vote_threshold_m",
-                  "max_lateral_m", "max_lateral_filtered_m", "limb_tolerance_m")
+        check_positive(self, "axis_distance_m", "region_radius_factor", "min_flows", "min_trusted_flows", "inlier_m",
+                       "vote_threshold_m", "max_lateral_m", "max_lateral_filtered_m", "limb_tolerance_m")
         if self.frame_gap < 1:
             raise InputError(f"twist.frame_gap: must be 1 (off) or more, got {self.frame_gap}")
         if self.frame_gap > 10:

@@ -133,7 +133,7 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
         return _NO_FIT
     rng = np.random.default_rng(0) if rng is None else rng
     pool = np.flatnonzero(trusted) if trusted is not None else np.arange(n)
-    if len(pool) < config.min_flows:  # the trusted flows alone must be enough, as if the others were not there
+    if len(pool) < min(config.min_trusted_flows, config.min_flows):  # too few to draw the motion from
         return _NO_FIT
     triples, probe = random_samples(len(pool), rng)
     triples, probe = pool[triples], pool[probe]
