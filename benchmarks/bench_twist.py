@@ -42,6 +42,8 @@ def conditions() -> dict[str, dict]:
         "moving light, highlight": {"frames": 180, "parametric.twist_hz": 0.6, "lighting.moving_deg": 40.0,
                                     "lighting.specular": 0.3, "lighting.ambient": 0.4},
         "linear profile": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear"},
+        "linear profile, round section": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear",
+                                          "forearm_section": "round"},
         "coarse print (2.5 cm patches)": {"frames": 180, "parametric.twist_hz": 0.6, "sleeve_patch_m": 0.025},
         "fine print (5 mm patches)": {"frames": 180, "parametric.twist_hz": 0.6, "sleeve_patch_m": 0.005},
         "round section, 12 mm markers": {"frames": 180, "parametric.twist_hz": 0.6, "forearm_section": "round",
