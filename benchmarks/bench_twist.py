@@ -55,6 +55,11 @@ def conditions() -> dict[str, dict]:
         "independent noise 1.0 Hz": {"frames": 180, "parametric.twist_hz": 1.0, **INDEPENDENT},
         "independent noise, no twist (3 s)": {"frames": 90, "parametric.twist_amplitude_deg": 0.0, **INDEPENDENT},
         "no depth noise 0.6 Hz": {"frames": 180, "parametric.twist_hz": 0.6, "sensor.depth_noise_k": 0.0},
+        "linear profile, no depth noise": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear",
+                                           "sensor.depth_noise_k": 0.0},  # the estimator's own bias on a profile
+        "linear profile, round section, no depth noise": {"frames": 180, "parametric.twist_hz": 0.6,
+                                                          "twist_profile": "linear", "forearm_section": "round",
+                                                          "sensor.depth_noise_k": 0.0},
     }
     if MOCAP.exists():
         c["tennis serve (60 fps)"] = {"frames": 360, "fps": 60.0, "motion": "c3d", "c3d_start_s": 3.0,
