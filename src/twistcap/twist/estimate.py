@@ -125,8 +125,8 @@ def fit_twist(start: np.ndarray, end: np.ndarray, axis: np.ndarray, config, rng=
     that recent fits' residuals gave (``TwistFit.depth_weight``), pooled with this fit's own where
     ``config.depth_weight`` is automatic (:func:`refine_joint`). ``start_variance_ratio`` (N,): each start depth's
     variance against a raw depth's (1; less where earlier frames were fused in, :mod:`twistcap.twist.tracker`).
-    ``trusted`` (N,) bool: the flows RANSAC draws and scores its motions from, at least ``min_flows`` of them
-    (the others join as inliers of the motion it finds); all where None.
+    ``trusted`` (N,) bool: the flows RANSAC draws and scores its motions from, at least ``min_trusted_flows`` of
+    them (the others join as inliers of the motion it finds); all where None.
     """
     n = len(start)
     if n < config.min_flows:
