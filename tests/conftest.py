@@ -75,21 +75,41 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(scope="session")
 def marker_recording(tmp_path_factory) -> Path:
-    """45 frames, R_WRIST hidden in frames 15..24, lighting +-30 %, depth noise 0.0015 z^2."""
-    return make_recording(tmp_path_factory.mktemp("synth"), "markers", frames=45,
-                          hide=[{"marker": "R_WRIST", "start": 15, "stop": 25}])
+    """45 frames, R_WRIST hidden in frames 15..24, lighting +-30 %, depth noise 0.0015 z^2 (one copy per session,
+    which ``marker_run``'s session.json names)."""
+    return once_per_session(tmp_path_factory, "marker_recording", lambda folder: make_recording(
+        folder.parent, folder.name, frames=45, hide=[{"marker": "R_WRIST", "start": 15, "stop": 25}]))
+
+
+def once_per_session(tmp_path_factory, name: str, build) -> Path:
+    """``build(folder)`` run once per test session, not once per test worker: the first worker to ask builds
+    ``folder`` under the workers' common temporary root while holding a lock, the others wait and read it.
+    (Without xdist the root is this session's own.) Read-only for the tests that use it."""
+    from filelock import FileLock
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    folder = root / name
+    with FileLock(str(root / f"{name}.lock")):
+        if not folder.exists():
+            scratch = root / f"{name}.building"
+            shutil.rmtree(scratch, ignore_errors=True)
+            build(scratch)
+            scratch.rename(folder)
+    return folder
 
 
 @pytest.fixture(scope="session")
 def marker_run(marker_recording, tmp_path_factory) -> Path:
-    """``twistcap run`` on the marker recording (no report), once per test process. Read-only: a test that
-    writes into a run's folder takes a copy (``copied_run``)."""
+    """``twistcap run`` on the marker recording (no report), once per session. Read-only: a test that writes into
+    a run's folder takes a copy (``copied_run``)."""
     from twistcap.cli import main
 
-    out = tmp_path_factory.mktemp("marker_run") / "res"
-    assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
-                 str(out), "--no-report"]) == 0
-    return out
+    def build(folder: Path) -> None:
+        assert main(["run", str(marker_recording), "--config", str(marker_recording / "markers.toml"), "--out",
+                     str(folder / "res"), "--no-report"]) == 0
+
+    return once_per_session(tmp_path_factory, "marker_run", build) / "res"
 
 
 def copied_run(run_folder: Path, root: Path) -> Path:
