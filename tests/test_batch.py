@@ -97,7 +97,7 @@ def test_batch_against_a_scheduler_and_workers_started_as_processes(study, tmp_p
         while not scheduler_file.exists() and time.monotonic() < deadline:
             time.sleep(0.2)
         address = json.loads(scheduler_file.read_text())["address"]
-        worker = subprocess.Popen([str(bin_dir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
+        worker = subprocess.Popen([str(bin_dir / "dask"), "worker", address, "--nthreads", "1", "--no-nanny",
                                    "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         code = main(["batch", str(study / "s1"), str(study / "s2"), "--config", str(study / "s0" / "markers.toml"),
                      "--out", str(tmp_path / "out"), "--scheduler", address])

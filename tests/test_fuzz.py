@@ -15,20 +15,22 @@ from hypothesis import strategies as st
 from twistcap import load_config, open_recording, run
 from twistcap.cli import main
 
-from .conftest import make_recording
+from .conftest import make_recording, once_per_session
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
-    """A 3-frame recording and a finished run of it (with its evaluation)."""
-    root = tmp_path_factory.mktemp("fuzz")
-    rec = make_recording(root, "rec", frames=3)
-    make_recording(root, "stereo", frames=2, stereo=True)
-    run(open_recording(rec), load_config(rec / "markers.toml"), root / "out")
-    assert main(["eval", str(root / "out"), "--truth", str(rec)]) == 0
-    return root
+    """A 3-frame recording and a finished run of it (with its evaluation), once per session; read-only (each
+    example damages a copy)."""
+    def build(root: Path) -> None:
+        rec = make_recording(root, "rec", frames=3)
+        make_recording(root, "stereo", frames=2, stereo=True)
+        run(open_recording(rec), load_config(rec / "markers.toml"), root / "out")
+        assert main(["eval", str(root / "out"), "--truth", str(rec)]) == 0
+
+    return once_per_session(tmp_path_factory, "fuzz_base", build)
 
 
 def damage(kind: str, original: bytes, noise: bytes) -> bytes | None:

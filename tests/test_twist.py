@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -503,7 +504,7 @@ def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
         overrides["twist.depth_memory_frames"] = 0
         run(open_recording(path), load_session_config(path / "markers.toml", **overrides), tmp_path / name)
         drift[name] = sum(s["max_abs_twist_deg"] for s in score_twist(tmp_path / name, truth).values())
-    # measured: 4.5 deg (both forearms' largest |twist| added) against 7.9
+    # measured: 3.0 deg (both forearms' largest |twist| added) against 5.4
     assert drift["keyframes"] < 0.75 * drift["frame to frame"]
     assert drift["keyframes"] < 6.0
 
@@ -619,27 +620,19 @@ def test_normal_line_vote_kernel_matches_numpy_reference(rng):
     assert np.linalg.norm(got) < 0.01  # the axis, at the origin
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("profile", ["rigid", "linear"])
-def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
-    """A sleeve twisting from 0 at the elbow to the full twist at the wrist: twist_deg follows the wrist (the
-    truth), proximal_twist_deg stays near 0 and the slope is the difference over the link's length; a rigid
-    sleeve reads the same at both ends."""
+def _check_profile_ends(out: Path, rec: Path, learnt: int, linear: bool) -> None:
+    """twist_deg scores against the truth (the wrist's twist); from frame ``learnt`` on, the proximal twist stays
+    near 0 (``linear``) or reads the distal one (rigid); the slope is the ends' difference over a forearm's length."""
     from twistcap.evaluation import evaluate
     from twistcap.io.results import read_twist_csv
 
-    # A linear profile is learnt within the first 2 s (the prior); a rigid sleeve starts as the prior has it.
-    frames, learnt = (120, 60) if profile == "linear" else (45, 0)
-    rec = make_recording(tmp_path, profile, frames=frames, twist_profile=profile, **{"parametric.twist_hz": 0.6})
-    run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
-    scores = evaluate(tmp_path / "out", rec)["twist"]
-    twist = read_twist_csv(tmp_path / "out" / "twist.csv")
-    for link, d in twist.items():
+    scores = evaluate(out, rec)["twist"]
+    for link, d in read_twist_csv(out / "twist.csv").items():
         assert scores[link]["gain"] == pytest.approx(1.0, abs=0.08), link
         late = np.arange(len(d["twist"])) >= learnt
         amplitude = np.nanmax(np.abs(d["twist"][late]))
         proximal = np.nanmax(np.abs(d["proximal_twist"][late]))
-        if profile == "linear":
+        if linear:
             assert proximal < 0.35 * amplitude, link
         else:
             np.testing.assert_allclose(d["proximal_twist"][late], d["twist"][late], atol=0.03 * amplitude)
@@ -647,6 +640,21 @@ def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path, profile):
         length = (d["twist"][ok] - d["proximal_twist"][ok]) / d["slope"][ok]
         if ok.any():
             assert np.all((length > 0.15) & (length < 0.4))  # metres: a forearm's length
+
+
+@pytest.mark.slow
+def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path):
+    """A sleeve twisting from 0 at the elbow to the full twist at the wrist: twist_deg follows the wrist (the
+    truth), proximal_twist_deg stays near 0 and the slope is the difference over the link's length. The profile is
+    learnt within the first 2 s (the prior)."""
+    rec = make_recording(tmp_path, "linear", frames=120, twist_profile="linear", **{"parametric.twist_hz": 0.6})
+    run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
+    _check_profile_ends(tmp_path / "out", rec, learnt=60, linear=True)
+
+
+def test_a_rigid_sleeve_reads_the_same_twist_at_both_ends(marker_run, marker_recording):
+    """The default (rigid) sleeve starts as the prior has it: the same twist at the elbow as at the wrist."""
+    _check_profile_ends(marker_run, marker_recording, learnt=0, linear=False)
 
 
 @pytest.mark.parametrize("true_beta", [0.0, 1.0])
