@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import shutil
 import subprocess
@@ -18,8 +19,9 @@ from twistcap.cli import main
 
 from .conftest import make_recording
 
-pytest.importorskip("distributed", reason="Dask is the optional extra twistcap[batch]")
-pytestmark = pytest.mark.slow
+# Skipped without importing Dask: that takes a second, in every test worker that collects this module.
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                                                    reason="Dask is the optional extra twistcap[batch]")]
 
 OUTPUTS = ("markers.csv", "twist.csv", "palm.csv")
 
