@@ -73,14 +73,6 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
 
 
-@pytest.fixture(scope="session")
-def marker_recording(tmp_path_factory) -> Path:
-    """45 frames, R_WRIST hidden in frames 15..24, lighting +-30 %, depth noise 0.0015 z^2 (one copy per session,
-    which ``marker_run``'s session.json names)."""
-    return once_per_session(tmp_path_factory, "marker_recording", lambda folder: make_recording(
-        folder.parent, folder.name, frames=45, hide=[{"marker": "R_WRIST", "start": 15, "stop": 25}]))
-
-
 def once_per_session(tmp_path_factory, name: str, build) -> Path:
     """``build(folder)`` run once per test session, not once per test worker: the first worker to ask builds
     ``folder`` under the workers' common temporary root while holding a lock, the others wait and read it.
@@ -97,6 +89,14 @@ def once_per_session(tmp_path_factory, name: str, build) -> Path:
             build(scratch)
             scratch.rename(folder)
     return folder
+
+
+@pytest.fixture(scope="session")
+def marker_recording(tmp_path_factory) -> Path:
+    """45 frames, R_WRIST hidden in frames 15..24, lighting +-30 %, depth noise 0.0015 z^2 (one copy per session,
+    which ``marker_run``'s session.json names)."""
+    return once_per_session(tmp_path_factory, "marker_recording", lambda folder: make_recording(
+        folder.parent, folder.name, frames=45, hide=[{"marker": "R_WRIST", "start": 15, "stop": 25}]))
 
 
 @pytest.fixture(scope="session")
