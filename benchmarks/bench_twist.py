@@ -44,6 +44,15 @@ def conditions() -> dict[str, dict]:
         "linear profile": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear"},
         "linear profile, round section": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear",
                                           "forearm_section": "round"},
+        # the linear profile together with another condition (the figures of one condition at a time met
+        # their targets on the default sleeve; these did not, docs/benchmarks.md)
+        "linear profile + shading: ambient 0.3, faint sleeve": {"frames": 180, "parametric.twist_hz": 0.6,
+                                                                "twist_profile": "linear", "lighting.ambient": 0.3,
+                                                                "sleeve_contrast": 0.3},
+        "linear profile + subject at 1.8 m": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear",
+                                              "parametric.distance_m": 1.8},
+        "linear profile + stereo": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear",
+                                    "stereo": True},
         "coarse print (2.5 cm patches)": {"frames": 180, "parametric.twist_hz": 0.6, "sleeve_patch_m": 0.025},
         "fine print (5 mm patches)": {"frames": 180, "parametric.twist_hz": 0.6, "sleeve_patch_m": 0.005},
         "round section, 12 mm markers": {"frames": 180, "parametric.twist_hz": 0.6, "forearm_section": "round",
