@@ -228,6 +228,33 @@ def test_the_sleeve_print_has_the_patch_size_asked_for():
     assert 3.5 < fine / coarse < 7.0
 
 
+def test_a_tapered_forearm_is_thicker_at_the_elbow_than_at_the_wrist():
+    """A cylinder of 32 mm radius and 26 cm along the image's x at 1.2 m, taper 0.4: 20 % wider than its middle
+    at x = 0 and 20 % narrower at the far end."""
+    from twistcap.calib import ray_map
+    from twistcap.synth.render import Lighting, Primitive, render
+    from twistcap.types import CameraModel
+
+    camera = CameraModel(640, 480, 525.0, 525.0, 319.5, 239.5, depth_scale=5000.0)
+    R = np.eye(3)  # local x along the camera's x
+    start = np.array([-0.13, 0.0, 1.2])
+    length, radius, taper = 0.26, 0.032, 0.4
+    cylinder = Primitive("cylinder", R, start, (length, radius, radius), albedo=np.ones(3), taper=taper)
+    out = render([cylinder], camera, ray_map(camera), lighting=Lighting())
+    hit = out.labels == 1
+
+    def width_px(x):  # the silhouette's height in pixels at local x
+        u = int(round(camera.fx * (start[0] + x) / start[2] + camera.cx))
+        return hit[:, u].sum()
+
+    middle = width_px(length / 2)
+    assert middle == pytest.approx(2 * radius * camera.fy / (start[2] - radius), rel=0.05)
+    assert width_px(0.02) / middle == pytest.approx(1 + taper * (0.5 - 0.02 / length), abs=0.04)
+    assert width_px(length - 0.02) / middle == pytest.approx(1 - taper * (0.5 - 0.02 / length), abs=0.04)
+    with pytest.raises(InputError, match="forearm_taper: must be from 0"):
+        load_synth_config(None, forearm_taper=0.9)
+
+
 def test_bad_synth_config(tmp_path):
     with pytest.raises(InputError, match="frames: must be positive"):
         load_synth_config(None, frames=0)

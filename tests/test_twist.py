@@ -292,6 +292,45 @@ def test_limb_axis_from_surface_normals_ignores_the_outline(rng):
     assert np.array_equal(surface_axis(normals[:10], marker_axis), marker_axis)  # too few: the markers
 
 
+def test_the_pooled_axis_holds_under_the_normals_noise_of_a_far_sensor(rng):
+    """A tapered limb's visible half, at 1.6 m, its normals disturbed in the image plane as a depth sensor's
+    gradient noise disturbs them (0.25 rad: the subject at 1.8 m), 2 s of frames. Taken as the same in every
+    direction of the tangent plane the noise leaves the pooled axis leaning towards the camera (the visible half
+    tells a tilt there from a taper by few normals); measured on pairs of points along the limb
+    (twist.tracker.normal_noise) it does not."""
+    from twistcap.twist.tracker import LimbModel, normal_noise
+
+    true_axis = normalize(np.array([1.0, -0.2, 0.15]))
+    u = normalize(np.cross(true_axis, [0.0, 0.0, 1.0]))
+    w = np.cross(true_axis, u)  # away from the camera
+    start = np.array([-0.13, 0.0, 1.6])
+    ends = (start + 0.05 * u, start + 0.26 * true_axis + 0.05 * u)  # markers off the axis, parallel to it
+
+    def frame():
+        s, phi = rng.uniform(0.03, 0.23, 250), rng.uniform(-1.4, 1.4, 250)
+        radius, slope = 0.04 - 0.05 * s, 0.05
+        radial = np.cos(phi)[:, None] * -w + np.sin(phi)[:, None] * u
+        points = start + s[:, None] * true_axis + radius[:, None] * radial
+        normals = radial + slope * true_axis
+        image_plane = np.zeros((250, 3))
+        image_plane[:, :2] = rng.normal(0.0, 0.25, (250, 2))
+        return points, normalize(normals / np.linalg.norm(normals, axis=1, keepdims=True) + image_plane)
+
+    points, normals = frame()
+    noise = normal_noise(points, normals, true_axis)
+    assert noise[2, 2] < 0.3 * noise[0, 0]  # little along the ray: the noise is the image plane's
+    errors = {}
+    for measured in (False, True):
+        limb = LimbModel(TwistConfig())
+        for k in range(60):
+            points, normals = frame()
+            limb.add(ends, k / 30, normals, None, points if measured else None)
+        axis = limb.axis(normalize(ends[1] - ends[0]))
+        errors[measured] = np.degrees(np.arccos(min(1.0, axis @ true_axis)))
+    assert errors[True] < 2.0, errors  # measured: 0.6-1.5 deg over five seeds (isotropic: 4.6-5.4)
+    assert errors[False] > 2.0 * errors[True], errors  # what the same-in-every-direction noise did
+
+
 def test_limb_surface_keeps_the_forearm_and_drops_the_torso_beside_and_in_front_of_it(rng):
     """A forearm lying against the torso: the visible half of a tapered elliptic cylinder (36 x 28 mm, turned
     and tilted), and beside it as many points of a torso-like surface (curving gently, normals towards the

@@ -163,6 +163,8 @@ class SynthConfig:
     #   rigid (all of it turns with the hand), linear (0 at the elbow to the full twist at the wrist, as a forearm's
     #   skin does), csv (S_TWIST_deg@F columns of the motion CSV give it at fractions F); truth: the wrist's twist
     forearm_section: Literal["elliptic", "round"] = "elliptic"  # 36 x 28 mm semi-axes, or round (32 mm)
+    forearm_taper: float = 0.0  # the forearm's section, elbow to wrist, changes by this share of its middle's:
+    #   0.4 is 20 % thicker at the elbow and 20 % thinner at the wrist (a real forearm's muscle); 0: a cylinder
     hide: tuple[HideSpan, ...] = ()
     stereo: bool = False
     baseline_m: float = 0.12
@@ -178,6 +180,8 @@ class SynthConfig:
             raise InputError(f"sleeve_contrast: must be from 0.05 to 3, got {self.sleeve_contrast!r}")
         if not 0.003 <= self.sleeve_patch_m <= 0.05:
             raise InputError(f"sleeve_patch_m: must be from 0.003 to 0.05 m, got {self.sleeve_patch_m!r}")
+        if not 0.0 <= self.forearm_taper <= 0.8:
+            raise InputError(f"forearm_taper: must be from 0 (a cylinder) to 0.8, got {self.forearm_taper!r}")
         if self.twist_profile == "csv" and self.motion != "csv":
             raise InputError("twist_profile = 'csv' needs motion = 'csv' (the profile is read from its "
                              "S_TWIST_deg@F columns)")

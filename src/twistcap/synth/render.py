@@ -34,7 +34,8 @@ class Primitive:
 
     kind / dims:
       sphere   (radius,), centred at the local origin
-      cylinder (length, ay, az): elliptic, local x from 0 to length, semi-axes ay (local y), az (local z)
+      cylinder (length, ay, az): elliptic, local x from 0 to length, semi-axes ay (local y), az (local z) at
+               its middle (``taper``: scaled by 1 + taper (0.5 - x / length) along it)
       box      (hx, hy, hz) half extents, centred at the local origin
       wall     (z,) fronto-parallel plane at depth z (R, t unused)
     """
@@ -50,6 +51,8 @@ class Primitive:
     section_twist: tuple[np.ndarray, np.ndarray] | None = None  # cylinder: (x knots (K,) metres, angles (K,)
     #   radians): the cross-section at x is turned about local x by the interpolated angle (a twist that varies
     #   along the limb); None: rigid
+    taper: float = 0.0  # cylinder: the section's relative change from end to end (0.3: 15 % thicker at x = 0
+    #   than at the middle, 15 % thinner at x = length), a forearm's muscle near the elbow
     name: str = ""
     static: bool = False  # never moves: taken from ``background`` when one is given
 
@@ -72,7 +75,8 @@ def _bbox(prim: Primitive, camera: CameraModel) -> tuple[int, int, int, int]:
     elif prim.kind == "cylinder":
         L, ay, az = prim.dims
         pad = 0.0 if prim.relief is None else float(np.abs(prim.relief).max())
-        lo, hi = np.array([0.0, -ay - pad, -az - pad]), np.array([L, ay + pad, az + pad])
+        grow = 1.0 + 0.5 * abs(prim.taper)
+        lo, hi = np.array([0.0, -ay * grow - pad, -az * grow - pad]), np.array([L, ay * grow + pad, az * grow + pad])
     else:
         h = np.asarray(prim.dims)
         lo, hi = -h, h
@@ -94,15 +98,18 @@ def _local_rays(prim: Primitive, xn: np.ndarray, yn: np.ndarray) -> tuple[np.nda
     return o, d
 
 
-def _solve_ellipse(o, d, ay, az, o_turned=None):
-    """Ray parameter of the nearer hit with the elliptic cylinder y^2/ay^2 + z^2/az^2 = 1 (NaN: miss);
-    ``o_turned`` replaces the origin's y, z where the section is turned per ray."""
+def _solve_ellipse(o, d, ay, az, o_turned=None, taper: float = 0.0, length: float = 1.0):
+    """Ray parameter of the nearer hit with the elliptic cylinder y^2/ay^2 + z^2/az^2 = s(x)^2 (NaN: miss), where
+    s(x) = 1 + taper (0.5 - x / length) (a cone; 1 without taper); ``o_turned`` replaces the origin's y, z where
+    the section is turned per ray."""
     oo = o if o_turned is None else o_turned
     oy, oz = oo[1] / ay, oo[2] / az
     dy, dz = d[1] / ay, d[2] / az
-    A = dy * dy + dz * dz
-    B = 2.0 * (oy * dy + oz * dz)
-    C = oy * oy + oz * oz - 1.0
+    s0 = 1.0 + taper * (0.5 - o[0] / length)  # s along the ray: s0 + t s1
+    s1 = -taper * d[0] / length
+    A = dy * dy + dz * dz - s1 * s1
+    B = 2.0 * (oy * dy + oz * dz - s0 * s1)
+    C = oy * oy + oz * oz - s0 * s0
     disc = B * B - 4.0 * A * C
     with np.errstate(invalid="ignore", divide="ignore"):
         return (-B - np.sqrt(disc)) / (2.0 * A)
@@ -114,6 +121,13 @@ def _section_angle(prim: Primitive, x: np.ndarray) -> np.ndarray:
         return np.zeros(np.shape(x))
     xs, angles = prim.section_twist
     return np.interp(x, xs, angles)
+
+
+def _section_scale(prim: Primitive, x: np.ndarray) -> np.ndarray:
+    """The cross-section's size at local x against its middle's (1 when the cylinder does not taper)."""
+    if not prim.taper:
+        return np.ones(np.shape(x))
+    return 1.0 + prim.taper * (0.5 - np.clip(x, 0.0, prim.dims[0]) / prim.dims[0])
 
 
 def _turn(v, angle):
@@ -148,21 +162,23 @@ def _intersect(prim: Primitive, xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
             L, ay, az = prim.dims
             alpha = _section_angle(prim, np.full(xn.shape, 0.5 * L))
             for _ in range(1 if prim.section_twist is None else 4):  # the section turned where the ray hits it
-                t = _solve_ellipse(o, _turn(d, -alpha), ay, az, _turn(o, -alpha))
+                t = _solve_ellipse(o, _turn(d, -alpha), ay, az, _turn(o, -alpha), prim.taper, L)
                 x = o[0] + t * d[0]
                 alpha = np.where(np.isfinite(x), _section_angle(prim, x), alpha)
             t = np.where((x >= 0) & (x <= L), t, np.nan)
             if prim.relief is not None:
                 hit = np.isfinite(t)
                 h = _relief_at(prim, o, d, t, hit, alpha)
-                t2 = _solve_ellipse(o, _turn(d, -alpha), ay + h, az + h, _turn(o, -alpha))
+                scale = _section_scale(prim, np.where(hit, x, 0.0))  # the relief's height on the section there
+                t2 = _solve_ellipse(o, _turn(d, -alpha), ay * scale + h, az * scale + h, _turn(o, -alpha))
                 x2 = o[0] + t2 * d[0]
                 t = np.where(hit & np.isfinite(t2) & (x2 >= 0) & (x2 <= L), t2, t)
             for plane in (0.0, L):
                 tc = (plane - o[0]) / d[0]
                 a_cap = _section_angle(prim, np.full(xn.shape, plane))
+                s_cap = _section_scale(prim, np.full(xn.shape, plane))
                 yz = _turn((o[0] + tc * d[0], o[1] + tc * d[1], o[2] + tc * d[2]), -a_cap)
-                yc, zc = yz[1] / ay, yz[2] / az
+                yc, zc = yz[1] / (ay * s_cap), yz[2] / (az * s_cap)
                 cap = (yc * yc + zc * zc <= 1.0) & (tc > 0)
                 t = np.where(cap & ~(t <= tc), tc, t)
         t = np.where(t > 0, t, np.nan)
@@ -200,7 +216,9 @@ def _shade(prim: Primitive, xn: np.ndarray, yn: np.ndarray, depth: np.ndarray, l
             L, ay, az = prim.dims
             alpha = _section_angle(prim, p[:, 0])
             q = np.stack(_turn(p.T, -alpha), axis=-1)  # in the (turned) cross-section's frame
-            nl = np.stack([np.zeros(n), q[:, 1] / ay**2, q[:, 2] / az**2], axis=-1)
+            # gradient of (y / (ay s))^2 + (z / (az s))^2 with s = s(x): a tapered section tilts its normals
+            s_x = _section_scale(prim, p[:, 0])
+            nl = np.stack([prim.taper / (L * s_x), q[:, 1] / (ay * s_x) ** 2, q[:, 2] / (az * s_x) ** 2], axis=-1)
             nl = np.stack(_turn(nl.T, alpha), axis=-1)
             on_cap = (p[:, 0] < 1e-4) | (p[:, 0] > L - 1e-4)
             nl[on_cap] = np.stack([np.where(p[on_cap, 0] < L / 2, -1.0, 1.0), np.zeros(on_cap.sum()),

@@ -147,8 +147,10 @@ class SceneModel:
             turn = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(tilt_deg))
             return turn @ local
 
-        el_local = camera_side(arm.elbow, 12.0) * (max(ELBOW_SPHERE, *self.semi_axes) + r_m + MARKER_CLEARANCE)
-        wr_local = camera_side(arm.wrist, -8.0) * (max(self.semi_axes) + r_m + MARKER_CLEARANCE)
+        taper = self.config.forearm_taper  # the section at the elbow and the wrist against its middle's
+        el_local = camera_side(arm.elbow, 12.0) * (max(ELBOW_SPHERE, *self.semi_axes) * (1 + 0.5 * taper) + r_m
+                                                   + MARKER_CLEARANCE)
+        wr_local = camera_side(arm.wrist, -8.0) * (max(self.semi_axes) * (1 - 0.5 * taper) + r_m + MARKER_CLEARANCE)
         el_centre = arm.elbow + np.einsum("tij,j->ti", P, el_local)
         wr_centre = arm.wrist + np.einsum("tij,j->ti", P, wr_local)
         for joint, centre, rot in (("SHOULDER", sh_centre, Rt), ("ELBOW", el_centre, P), ("WRIST", wr_centre, P)):
@@ -248,7 +250,8 @@ class SceneModel:
                                                                                           angles[frame])
             add(Primitive("cylinder", frame_R, arm.elbow[frame], (fore_len, *self.semi_axes), texture=sleeve,
                           albedo=None if sleeve is not None else self.plain_sleeve_albedo,
-                          relief=self.sleeve_relief[s], section_twist=section, name=f"{s}_forearm"), body)
+                          relief=self.sleeve_relief[s], section_twist=section, taper=self.config.forearm_taper,
+                          name=f"{s}_forearm"), body)
             hand_centre = arm.elbow[frame] + M @ np.array([fore_len + HAND_GAP + HAND_HALF[0], 0.0, 0.0])
             add(Primitive("box", M, hand_centre, HAND_HALF, albedo=self.glove_albedo, name=f"{s}_hand"),
                 f"{s}_FOREARM")

@@ -34,6 +34,11 @@ from .select import flow_roi, limb_shell, limb_surface, link_region
 STDERR_INFLATION = 1.8  # measured: actual rate errors are ~1.8x the linearised standard error (docs/method.md)
 PROFILE_DEAD_ZONE = (0.06, 0.15)  # |beta| below the first reads as a rigid limb, from the second on as measured
 PROFILE_PRIOR_FADE_S = 2.0  # the profile's rigid prior fades with this time constant
+# Pairs of surface points that measure the normals' noise: apart along the limb by more than an HCH neighbourhood's
+# radius (the normals of overlapping neighbourhoods share their noise), within a few millimetres across it (where a
+# limb's curvature would turn the normal).
+NOISE_PAIR_ALONG_M = (0.010, 0.035)
+NOISE_PAIR_ACROSS_M = 0.003
 PROFILE_SIGNIFICANCE = (3.0, 6.0)  # the pooled profile slope in standard errors: none below, all from the second
 SEARCHED_FAILURES = 2  # failed matches in a row searched at +-10 and +-20 deg/frame too (later ones: no turn only)
 DEPTH_MEMORY_RADIUS_M = 0.006  # a start takes the depth correction of the last fit's ends within this distance
@@ -97,7 +102,8 @@ class LimbModel:
     with a time constant ``axis_memory_s``. One frame's normals under a window-matching sensor's correlated depth
     noise put the axis several degrees off (4.8 deg median on the synthetic forearms at 1.2 m, 0.2-0.8 deg with
     noise-free depth), and a twist measured about a tilted axis picks up the arm's swing; pooled, the noise
-    averages out.
+    averages out. The normals' noise is measured where the limb shows it (:func:`normal_noise`): pairs of surface
+    points a little apart along the limb share their true normal, so their normals differ by noise alone.
 
     Profile: the twist varies along the link as twist(f) = distal (1 - beta (1 - f)) for the fraction f from the
     ``from`` (0) to the ``to`` (1) marker: beta 0 is a rigid limb, 1 a skin whose twist grows from none at the
@@ -129,25 +135,35 @@ class LimbModel:
             return 0.0
         return math.exp(-max(time_s - self.time, 0.0) / memory_s)
 
-    def add(self, ends, time_s: float, normals: np.ndarray, centre: np.ndarray | None) -> None:
-        """Carry F to this frame's marker line and pool the frame's surface normals (N, 3) and axis point."""
+    def add(self, ends, time_s: float, normals: np.ndarray, centre: np.ndarray | None,
+            points: np.ndarray | None = None) -> None:
+        """Carry F to this frame's marker line and pool the frame's surface normals (N, 3) and axis point.
+        With their surface ``points`` (N, 3) the normals' noise is measured on them (a frame with too few pairs
+        to measure it on gives no normals); without, it is taken as the same in every direction."""
         line = normalize(ends[1] - ends[0])
         if self.frame is None:
             self.frame = link_frame(*ends)
         else:
             self.frame = minimal_rotation(self.line, line) @ self.frame
         self.line = line
-        n = normals[np.isfinite(normals).all(axis=1)]
+        good = np.isfinite(normals).all(axis=1)
+        if points is not None:
+            good &= np.isfinite(points).all(axis=1)
+        n = normals[good]
         decay = self._decay(time_s, self.config.axis_memory_s)
         self.scatter *= decay
         self.noise_shape *= decay
         self.offset_sum *= decay
         self.offset_weight *= decay
-        if len(n) >= 3:
+        noise = None
+        if points is not None and len(n) >= 3:
+            noise = normal_noise(points[good], n, line)
+        if len(n) >= 3 and (points is None or noise is not None):
             d = (n - n.mean(axis=0)) @ self.frame
             self.scatter += d.T @ d
             nf = n @ self.frame
-            self.noise_shape += len(nf) * np.eye(3) - nf.T @ nf
+            self.noise_shape += len(nf) * (np.eye(3) - nf.T @ nf / len(nf) if noise is None else
+                                           self.frame.T @ noise @ self.frame)
         if centre is not None and np.isfinite(centre).all():
             self.offset_sum += (centre - ends[0]) @ self.frame
             self.offset_weight += 1.0
@@ -173,10 +189,11 @@ class LimbModel:
         nan = np.full(3, np.nan)
         if np.trace(self.scatter) <= 0 or np.linalg.eigvalsh(self.scatter)[1] < 0.02 * min_normals:
             return nan  # too few normals, or spread one way only
-        # Noise tilts a unit normal within its tangent plane, adding about sigma^2 (I - n n^T) to the scatter; the
-        # visible half of a limb has normals that vary little towards the camera, so a plain eigenvector leans
-        # there (3 deg median at 1.2 m with correlated noise). The smallest generalised eigenvector of (scatter,
-        # noise shape) does not: for the true axis both grow alike.
+        # Noise adds its covariance to the scatter; the visible half of a limb has normals that vary little
+        # towards the camera, so a plain eigenvector leans there (3 deg median at 1.2 m with correlated noise).
+        # The smallest generalised eigenvector of (scatter, noise shape) does not: for the true axis both grow
+        # alike. The noise's shape as measured (normal_noise) rather than the same in every direction of the
+        # tangent plane: at 1.8 m the latter left the axis 7-10 deg off (median; 2-3.5 measured, docs/history.md).
         from scipy.linalg import eigh
 
         try:
@@ -309,15 +326,15 @@ class LinkTwist:
             marker_axis = normalize(ends[1] - ends[0])
             axis = self.limb.axis(marker_axis)
             centre, limb_normals, trusted = None, normals, None
+            points = limb_points = ff.points[markers[:, 1], markers[:, 0]].astype(np.float64)
             if len(markers):
-                points = ff.points[markers[:, 1], markers[:, 0]]
                 on_limb, centre = limb_surface(points, normals, axis, self.config.limb_tolerance_m,
                                                self.config.limb_radius_m)
-                limb_normals = normals[on_limb]  # the axis comes from the limb's own surface in any case
+                limb_normals, limb_points = normals[on_limb], points[on_limb]  # the axis: the limb's own surface
                 if self.config.limb_filter == "on":  # keep the limb's own surface (drops the torso's points)
                     shell = limb_shell(points, axis, centre, on_limb, 0.5 * self.config.limb_tolerance_m)
                     markers, normals, trusted = markers[shell], normals[shell], on_limb[shell]
-            self.limb.add(ends, ff.time_s, limb_normals, centre)
+            self.limb.add(ends, ff.time_s, limb_normals, centre, limb_points)
             self._samples[key] = _Sample(markers, self.limb.axis(marker_axis), self.limb.centre(ends[0]), trusted)
             keep = self.keyframe.ff.index if self.keyframe is not None else None
             while len(self._samples) > self.config.frame_gap + 1 + (keep is not None):
@@ -594,6 +611,28 @@ def _swing(ends_a, ends_b) -> float:
     """Angle (radians) between two poses of a link's marker line."""
     cos = normalize(ends_a[1] - ends_a[0]) @ normalize(ends_b[1] - ends_b[0])
     return math.acos(float(np.clip(cos, -1.0, 1.0)))
+
+
+def normal_noise(points: np.ndarray, normals: np.ndarray, line: np.ndarray,
+                 along_m: tuple[float, float] = NOISE_PAIR_ALONG_M, across_m: float = NOISE_PAIR_ACROSS_M,
+                 min_pairs: int = 10) -> np.ndarray | None:
+    """The covariance (3, 3) of a surface normal's noise, from pairs of surface ``points`` (N, 3) that lie
+    ``along_m`` apart along the limb (unit ``line``) and at most ``across_m`` across it. A limb's section changes
+    slowly along it (a cylinder's, or a tapered one's, not at all), so the two normals of a pair differ by their
+    noise: half the mean outer product of the differences. None when fewer than ``min_pairs`` pairs are found.
+    Pairs from one frame: a window-matching sensor's noise changes from frame to frame and with the distance."""
+    tree = cKDTree(points)
+    pairs = tree.query_pairs(along_m[1], output_type="ndarray")
+    if not len(pairs):
+        return None
+    d = points[pairs[:, 1]] - points[pairs[:, 0]]
+    along = d @ line
+    across = np.linalg.norm(d - along[:, None] * line, axis=1)
+    ok = (np.abs(along) >= along_m[0]) & (across <= across_m)
+    if ok.sum() < min_pairs:
+        return None
+    e = normals[pairs[ok, 1]] - normals[pairs[ok, 0]]
+    return 0.5 * e.T @ e / ok.sum() + 1e-9 * np.eye(3)
 
 
 def _fractions(points: np.ndarray, from_pt: np.ndarray, to_pt: np.ndarray, axis: np.ndarray) -> np.ndarray:
