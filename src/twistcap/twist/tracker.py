@@ -156,7 +156,9 @@ class LimbModel:
         self.offset_sum *= decay
         self.offset_weight *= decay
         noise = None
-        if points is not None and len(n) >= 3:
+        if self.config.axis == "markers":  # the normals are not asked for (stereo): nothing to pool
+            n = n[:0]
+        elif points is not None and len(n) >= 3:
             noise = normal_noise(points[good], n, line)
         if len(n) >= 3 and (points is None or noise is not None):
             d = (n - n.mean(axis=0)) @ self.frame
