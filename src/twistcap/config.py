@@ -265,8 +265,9 @@ class TwistConfig:
     profile: Literal["linear", "rigid"] = "linear"  # twist along the link: linear (learnt over time from the
     #                     flows; a forearm's skin turns more at the wrist than at the elbow), or rigid throughout
     profile_memory_s: float = 20.0  # the profile's shape is a running estimate over about this long
-    profile_prior: float = 10.0  # ... that starts rigid, with the weight of this many matches of 5 deg (30 held
-    #                     the linear profile's first second at 0.75 of its twist, docs/history.md)
+    profile_prior: float = 3.0  # ... that starts rigid, with the weight of this many matches of 5 deg (10 held
+    #                     a profile's first 2 s low at 1.8 m; rigid limbs stay rigid by the significance test,
+    #                     docs/history.md)
     axis: Literal["auto", "surface", "markers"] = "auto"  # the limb's axis: from its surface normals pooled over
     #                     time, or the marker line; auto: surface on RGB-D, markers on stereo (whose normals are off)
     axis_memory_s: float = 0.5  # the limb's axis pools the surface normals of about this long (time constant)
