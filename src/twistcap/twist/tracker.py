@@ -155,17 +155,14 @@ class LimbModel:
         self.noise_shape *= decay
         self.offset_sum *= decay
         self.offset_weight *= decay
-        noise = None
-        if self.config.axis == "markers":  # the normals are not asked for (stereo): nothing to pool
-            n = n[:0]
-        elif points is not None and len(n) >= 3:
-            noise = normal_noise(points[good], n, line)
-        if len(n) >= 3 and (points is None or noise is not None):
+        pool = self.config.axis != "markers" and len(n) >= 3  # the marker line as the axis: nothing to pool
+        noise = normal_noise(points[good], n, line) if pool and points is not None else None
+        if pool and (points is None or noise is not None):
             d = (n - n.mean(axis=0)) @ self.frame
             self.scatter += d.T @ d
             nf = n @ self.frame
-            self.noise_shape += len(nf) * (np.eye(3) - nf.T @ nf / len(nf) if noise is None else
-                                           self.frame.T @ noise @ self.frame)
+            self.noise_shape += (len(nf) * np.eye(3) - nf.T @ nf) if noise is None else \
+                len(nf) * (self.frame.T @ noise @ self.frame)
         if centre is not None and np.isfinite(centre).all():
             self.offset_sum += (centre - ends[0]) @ self.frame
             self.offset_weight += 1.0
