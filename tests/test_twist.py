@@ -673,6 +673,8 @@ def _check_profile_ends(out: Path, rec: Path, learnt: int, linear: bool) -> None
         proximal = np.nanmax(np.abs(d["proximal_twist"][late]))
         if linear:
             assert proximal < 0.35 * amplitude, link
+            turned = late & (np.abs(d["twist"]) > 10.0)  # frame by frame, where the wrist has turned
+            assert turned.any() and np.all(np.abs(d["proximal_twist"][turned]) < 0.35 * np.abs(d["twist"][turned]))
         else:
             np.testing.assert_allclose(d["proximal_twist"][late], d["twist"][late], atol=0.03 * amplitude)
         ok = np.abs(d["slope"]) > 1.0
@@ -685,10 +687,12 @@ def _check_profile_ends(out: Path, rec: Path, learnt: int, linear: bool) -> None
 def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path):
     """A sleeve twisting from 0 at the elbow to the full twist at the wrist: twist_deg follows the wrist (the
     truth), proximal_twist_deg stays near 0 and the slope is the difference over the link's length. The profile is
-    learnt within the first 2 s (the prior)."""
+    learnt within the first 2 s (the prior); ``run`` reads those frames again with the profile learnt by the end
+    (twist.hindsight), so the proximal twist stays near 0 from the first frame on."""
     rec = make_recording(tmp_path, "linear", frames=120, twist_profile="linear", **{"parametric.twist_hz": 0.6})
-    run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
-    _check_profile_ends(tmp_path / "out", rec, learnt=60, linear=True)
+    result = run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
+    assert result.session["twist_final_profile"] is True
+    _check_profile_ends(tmp_path / "out", rec, learnt=0, linear=True)
 
 
 def test_a_rigid_sleeve_reads_the_same_twist_at_both_ends(marker_run, marker_recording):

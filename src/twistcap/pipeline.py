@@ -216,8 +216,10 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
         so far (session.json says ``"ended": "stopped"``). Ctrl-C during a run does the same.
     smooth
         The whole recording is at hand: smooth each marker's distance along its ray both ways
-        (:func:`twistcap.markers.smoothing.smooth_trajectories`) before writing markers.csv; the per-frame
-        stream (:func:`process`, live capture) has the causal filter only.
+        (:func:`twistcap.markers.smoothing.smooth_trajectories`) before writing markers.csv, and carry every
+        frame's twist to the link's ``to`` end with the twist profile learnt by the end of its tracked stretch
+        (:mod:`twistcap.twist.hindsight`); the per-frame stream (:func:`process`, live capture) has the causal
+        filter and the profile learnt so far only.
     save_flows
         Also write ``flows.npz`` (the invisible markers' flows, decimated, for the viewer and the overlay video).
 
@@ -237,7 +239,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
         if out is not None:
             from .io.session_writer import SessionWriter
 
-            writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth,
+            writer = SessionWriter(out, twist=pipeline.twist, smooth_markers=smooth, defer_twist=smooth,
                                    flows_for=config.marker_names if save_flows else None)
         decoded = DecodedFrames(recording, timer)
         frames = iter(decoded)
@@ -265,12 +267,14 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
             with timer.stage("smooth"):
                 if smooth:
                     collector.smooth(recording.fps)
+                    collector.carry_with_final_profile()
             session = session_record(recording.describe(), config, pipeline, stats.frames, stats.quality(),
-                                     ended=ended, extra={"markers_smoothed": smooth})
+                                     ended=ended, extra={"markers_smoothed": smooth, "twist_final_profile": smooth})
             session["timing"]["decode_seconds_per_reader"] = round(decoded.reader_seconds, 4)
             session["timing"]["decoded_in"] = decoded.decoded_in
             if writer is not None:
-                writer.commit(session, markers=collector.smoothed if smooth else None)
+                writer.commit(session, markers=collector.smoothed if smooth else None,
+                              twist=collector.estimates if smooth else None)
         except BaseException:
             if writer is not None:
                 writer.abort()

@@ -6,7 +6,7 @@ say so), rates per frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +125,7 @@ class ResultCollector:
     times: list[float] = field(default_factory=list)
     positions: list[np.ndarray] = field(default_factory=list)
     measured: list[np.ndarray] = field(default_factory=list)
-    links: dict[str, list[tuple]] = field(default_factory=dict)
+    estimates: list[tuple] = field(default_factory=list)  # per frame: its links' TwistEstimates, without flows
     smoothed: np.ndarray | None = None  # (T, N, 3) after :meth:`smooth`
 
     def add(self, result: FrameResult) -> None:
@@ -136,9 +136,7 @@ class ResultCollector:
                               if result.markers else np.zeros((0, 3)))
         self.measured.append(np.stack([(m.measured if m.measured is not None else m.position) if m.tracked else nan
                                        for m in result.markers]) if result.markers else np.zeros((0, 3)))
-        for e in result.twist:
-            self.links.setdefault(e.link, []).append((e.rate_deg, e.twist_deg, e.proximal_twist_deg, e.direction,
-                                                      e.n_flows, e.confidence))
+        self.estimates.append(tuple(replace(e, flow=None, kept=None, votes=None) for e in result.twist))
 
     def smooth(self, fps: float) -> None:
         """Two-way smoothed markers from the frames' own measurements (markers.smoothing)."""
@@ -147,12 +145,32 @@ class ResultCollector:
         if self.frames:
             self.smoothed = smooth_trajectories(np.stack(self.measured), np.asarray(self.times), fps)
 
+    def carry_with_final_profile(self) -> None:
+        """Each link's rates carried to its ``to`` end with the twist profile learnt by the end of each tracked
+        stretch (:func:`twistcap.twist.hindsight.with_final_profile`)."""
+        from .twist.hindsight import with_final_profile
+
+        where: dict[str, list[tuple[int, int]]] = {}
+        for t, row in enumerate(self.estimates):
+            for i, e in enumerate(row):
+                where.setdefault(e.link, []).append((t, i))
+        rows = [list(row) for row in self.estimates]
+        for places in where.values():
+            for (t, i), e in zip(places, with_final_profile([rows[t][i] for t, i in places])):
+                rows[t][i] = e
+        self.estimates = [tuple(row) for row in rows]
+
     def finish(self, session: dict, out: Path | None) -> RunResult:
         T, N = len(self.frames), len(self.marker_names)
         markers = self.smoothed if self.smoothed is not None else \
             (np.stack(self.positions).astype(np.float64) if T else np.zeros((0, N, 3)))
+        links: dict[str, list[tuple]] = {}
+        for row in self.estimates:
+            for e in row:
+                links.setdefault(e.link, []).append((e.rate_deg, e.twist_deg, e.proximal_twist_deg, e.direction,
+                                                     e.n_flows, e.confidence))
         twist = {}
-        for name, rows in self.links.items():
+        for name, rows in links.items():
             cols = list(zip(*rows)) if rows else [()] * 6
             twist[name] = LinkTwistSeries(name, np.asarray(cols[0], float), np.asarray(cols[1], float),
                                           np.asarray(cols[2], float), np.asarray(cols[3], int),

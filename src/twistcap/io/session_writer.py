@@ -28,13 +28,16 @@ class SessionWriter:
     smooth_markers
         markers.csv is written at :meth:`commit` from the positions given there (the two-way smoothed ones of a
         whole recording) instead of row by row.
+    defer_twist
+        twist.csv and palm.csv are written at :meth:`commit` from the estimates given there (a whole recording's,
+        read again with its final twist profile) instead of row by row.
     flows_for
         Marker names: also keep the flows, search windows and votes of every frame for flows.npz
         (:mod:`twistcap.io.flows`), written at :meth:`commit`.
     """
 
     def __init__(self, out: str | Path, *, twist: bool, flush: bool = False, smooth_markers: bool = False,
-                 flows_for: list[str] | None = None) -> None:
+                 defer_twist: bool = False, flows_for: list[str] | None = None) -> None:
         self.out = Path(out)
         self.flows = None
         if flows_for is not None:
@@ -43,6 +46,8 @@ class SessionWriter:
             self.flows = FlowRecorder(flows_for)
         self.flush = flush
         self.deferred: list[tuple] | None = [] if smooth_markers else None
+        self.defer_twist = defer_twist
+        self.frames: list[tuple[int, float]] = []  # (index, time) of each frame written
         self._stack = contextlib.ExitStack()
         self._handles = [self._stack.enter_context(atomic_file(self.out / "markers.csv", newline=""))]
         self.markers = MarkerCsvWriter(self._handles[0])
@@ -62,17 +67,27 @@ class SessionWriter:
             self.deferred.append((result.index, result.time_s, result.markers))
         else:
             self.markers.write(result.index, result.time_s, result.markers)
-        if self.twist is not None:
-            for e in result.twist:
-                self.twist.write(result.index, result.time_s, e)
-                self.palm.write(result.index, result.time_s, e.link, e.palm, e.palm_origin)
+        self.frames.append((result.index, result.time_s))
+        if self.twist is not None and not self.defer_twist:
+            self._write_twist(result.index, result.time_s, result.twist)
         if self.flush:
             for h in self._handles:
                 h.flush()
 
-    def commit(self, session: dict, markers=None) -> None:
+    def _write_twist(self, index: int, time_s: float, estimates) -> None:
+        for e in estimates:
+            self.twist.write(index, time_s, e)
+            self.palm.write(index, time_s, e.link, e.palm, e.palm_origin)
+
+    def commit(self, session: dict, markers=None, twist=None) -> None:
         """Rename the row files into place, then write ``session.json``. ``markers`` (T, N, 3): the positions of
-        deferred marker rows, in the order the frames came."""
+        deferred marker rows, in the order the frames came; ``twist``: the deferred twist rows, one sequence of
+        TwistEstimates per frame in that order."""
+        if self.twist is not None and self.defer_twist:
+            if twist is None or len(twist) != len(self.frames):
+                raise ValueError("SessionWriter.commit: the deferred twist rows need one entry per frame")
+            for (index, time_s), estimates in zip(self.frames, twist):
+                self._write_twist(index, time_s, estimates)
         if self.deferred is not None:
             from dataclasses import replace
 

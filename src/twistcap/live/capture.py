@@ -150,7 +150,8 @@ def capture(source: Source, config: SessionConfig, out: str | Path, *, duration_
         session = session_record(facts, config, pipeline, processed, stats.quality(),
                                  ended="complete" if ended in ("complete", "end of source") else
                                  ("error" if ended.startswith("source failed") else "stopped"),
-                                 extra={"live": live, "markers_smoothed": False})
+                                 extra={"live": live, "markers_smoothed": False,
+                                        "twist_final_profile": False})
         writer.commit(session)
         error = _failure(source, stage)
         if error is not None:  # everything processed is saved; now say what went wrong

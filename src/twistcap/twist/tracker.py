@@ -66,6 +66,9 @@ class TwistEstimate:
     axis: np.ndarray | None = None  # (3,) the limb's axis in the previous frame (camera frame)
     votes: dict | None = None  # the paper's six bins (+x .. -z) over the valid flows, in the link frame
     link_frame: np.ndarray | None = None  # (3, 3) columns x_L, y_L, z_L in the previous frame (camera frame)
+    profile_rho: float = float("nan")  # the profile slope the rate was carried to the ``to`` end with
+    #                                    (LimbModel.rho; NaN: the link was not tracked, its profile starts again)
+    mean_fraction: float = float("nan")  # where along the link the rate's flows lay on average
 
 
 @dataclass
@@ -91,6 +94,28 @@ class _Sample:
     axis: np.ndarray  # (3,) unit
     centre: np.ndarray  # (3,) a point on the axis (NaN if unknown)
     trusted: np.ndarray | None = None  # (M,) bool: on the limb by their normals (the rest by the shell); None: all
+
+
+def profile_beta(rho: float, mean_fraction: float) -> float:
+    """The profile's shape (0 rigid, 1 none at the ``from`` end) for a slope ``rho`` per unit of twist at
+    ``mean_fraction`` along the link (:meth:`LimbModel.rho`)."""
+    if not (np.isfinite(rho) and np.isfinite(mean_fraction)):
+        return 0.0
+    beta = float(np.clip(rho / (1.0 + rho * (1.0 - mean_fraction)), -0.5, 1.2))
+    # A small beta is not told apart from a rigid limb: depth noise that varies along the limb reads a few
+    # hundredths on rigid synthetic forearms (0.02-0.04 with correlated noise). Up to DEAD_ZONE[0] it reads as
+    # rigid, fully from DEAD_ZONE[1] on, smoothly in between.
+    lo, hi = PROFILE_DEAD_ZONE
+    return beta * float(np.clip((abs(beta) - lo) / (hi - lo), 0.0, 1.0))
+
+
+def distal_scale(rho: float, mean_fraction: float) -> float:
+    """The twist at the ``to`` end per unit of twist at ``mean_fraction`` (1 on a rigid limb; NaN where the
+    profile would put no twist there)."""
+    if not np.isfinite(mean_fraction):
+        return 1.0
+    proximal_share = 1.0 - profile_beta(rho, mean_fraction) * (1.0 - mean_fraction)
+    return 1.0 / proximal_share if proximal_share > 0.05 else float("nan")
 
 
 class LimbModel:
@@ -224,29 +249,28 @@ class LimbModel:
         self.syy = decay * self.syy + fit.slope_rad ** 2
         self.n = decay * self.n + 1.0
 
-    def beta(self, mean_fraction: float) -> float:
-        """The profile's shape (0 rigid, 1 none at the ``from`` end), seen from a fit whose flows lie at
-        ``mean_fraction`` on average."""
-        if self.config.profile != "linear" or not np.isfinite(mean_fraction) or self.n < 3:
+    def rho(self) -> float:
+        """The profile's slope per unit of twist at the flows' mean position (0: rigid), as far as the pooled fits
+        show it; :func:`profile_beta` turns it into the profile's shape."""
+        if self.config.profile != "linear" or self.n < 3:
             return 0.0  # (fewer than three fits: no scatter to judge the slope by)
         # Prior: rigid, with the weight of `profile_prior` matches that turned by 5 deg, fading as data come in (a
         # prior that stays shrinks a real profile: 5 % of the slope after 6 s on the synthetic forearms).
         elapsed = 0.0 if self._profile_time is None or self._profile_start is None else \
             self._profile_time - self._profile_start
         prior = self.config.profile_prior * math.radians(5.0) ** 2 * math.exp(-elapsed / PROFILE_PRIOR_FADE_S)
-        rho = self.sxy / (self.sxx + prior)  # slope per unit of twist at the mean position
+        rho = self.sxy / (self.sxx + prior)
         # A profile counts once the pooled slope stands out of the slopes' own scatter: on a rigid limb, fast
         # motion (the tennis serve) otherwise taught it a shape that was not there (beta up to 0.4).
         scatter = max(self.syy - 2.0 * rho * self.sxy + rho * rho * self.sxx, 0.0) / (self.n - 1.0)
         z = abs(rho) * math.sqrt(self.sxx + prior) / max(math.sqrt(scatter), 1e-12)
         z_lo, z_hi = PROFILE_SIGNIFICANCE
-        rho *= float(np.clip((z - z_lo) / (z_hi - z_lo), 0.0, 1.0))
-        beta = float(np.clip(rho / (1.0 + rho * (1.0 - mean_fraction)), -0.5, 1.2))
-        # A small beta is not told apart from a rigid limb: depth noise that varies along the limb reads a few
-        # hundredths on rigid synthetic forearms (0.02-0.04 with correlated noise). Up to DEAD_ZONE[0] it reads
-        # as rigid, fully from DEAD_ZONE[1] on, smoothly in between.
-        lo, hi = PROFILE_DEAD_ZONE
-        return beta * float(np.clip((abs(beta) - lo) / (hi - lo), 0.0, 1.0))
+        return rho * float(np.clip((z - z_lo) / (z_hi - z_lo), 0.0, 1.0))
+
+    def beta(self, mean_fraction: float) -> float:
+        """The profile's shape (0 rigid, 1 none at the ``from`` end), seen from a fit whose flows lie at
+        ``mean_fraction`` on average."""
+        return profile_beta(self.rho(), mean_fraction)
 
     def distal(self, fit_rate: float, mean_fraction: float) -> float:
         """The twist at the ``to`` end for a fit's twist at ``mean_fraction``."""
@@ -441,6 +465,7 @@ class LinkTwist:
             self.palm = link_frame(*prev.ends)
         x0 = normalize(prev.ends[1] - prev.ends[0])
         predicted = self.rate if self.have_rate else 0.0
+        rho = self.limb.rho()  # what this frame's match carries its twist to the ``to`` end with
         match = self._match(prev, ff, ends, predicted)
         if not np.isfinite(match.fit.rate_rad):
             match = self._search_turns(prev, ff, ends, predicted, match, wide=self.failures < SEARCHED_FAILURES)
@@ -486,7 +511,8 @@ class LinkTwist:
                              math.degrees(measured) if np.isfinite(measured) else float("nan"),
                              math.degrees(stderr) if np.isfinite(stderr) else float("nan"), self.palm.copy(), ends[1],
                              match.flow, kept, self._proximal_deg(), self.limb.beta(match.fit.mean_fraction),
-                             _length(ends), match.axis, votes, L)
+                             _length(ends), match.axis, votes, L, profile_rho=rho,
+                             mean_fraction=float(match.fit.mean_fraction))
 
     def _search_turns(self, prev: _Seen, ff: FlowFrame, ends, predicted: float, failed: _Match, *,
                       wide: bool) -> _Match:

@@ -1,0 +1,67 @@
+"""A whole recording's twist carried to the ``to`` end with the profile learnt by the end of it.
+
+Frame by frame, the twist measured on the middle of a forearm is carried to the wrist with the twist profile
+learnt so far (:class:`twistcap.twist.tracker.LimbModel`), which starts rigid and counts a slope only once it
+stands out of the fits' scatter. A forearm whose skin turns less at the elbow than at the wrist is therefore read
+short over the first seconds (0.79-0.94 of the wrist's rate over the first 2 s at 1.8 m, docs/history.md). When
+the whole recording is at hand (``run``), each continuously tracked stretch is read again with the profile that
+stretch ended with: every rate is rescaled from the profile it was carried with to the final one, and the
+cumulative twist, the proximal twist and the hand's orientation follow. On a rigid limb the final profile is rigid
+and the figures change only where a profile was briefly believed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+
+from ..geometry import axis_angle_matrix
+from .tracker import TwistEstimate, distal_scale, profile_beta
+
+
+def _stretches(estimates: Sequence[TwistEstimate]) -> list[tuple[int, int]]:
+    """(start, stop) of each run of frames over which the link's profile was learnt without a break."""
+    runs, start = [], None
+    for k, e in enumerate(estimates):
+        if np.isfinite(e.profile_rho):
+            start = k if start is None else start
+        elif start is not None:
+            runs.append((start, k))
+            start = None
+    if start is not None:
+        runs.append((start, len(estimates)))
+    return runs
+
+
+def with_final_profile(estimates: Sequence[TwistEstimate]) -> list[TwistEstimate]:
+    """One link's estimates of a whole recording (in frame order), each stretch's rates carried to the ``to`` end
+    with the profile that stretch ended with (see the module docstring)."""
+    out = list(estimates)
+    final_rho = np.full(len(out), np.nan)
+    for start, stop in _stretches(out):
+        final_rho[start:stop] = out[stop - 1].profile_rho
+    offset = 0.0  # degrees: the corrected cumulative twist minus the frame-by-frame one
+    for k, e in enumerate(out):
+        rate = e.rate_deg
+        beta_half = e.profile_beta
+        if np.isfinite(final_rho[k]):
+            beta_half = profile_beta(final_rho[k], 0.5)
+            if np.isfinite(rate):
+                ratio = distal_scale(final_rho[k], e.mean_fraction) / distal_scale(e.profile_rho, e.mean_fraction)
+                if np.isfinite(ratio):
+                    offset += rate * (ratio - 1.0)
+                    rate = rate * ratio
+        twist = e.twist_deg + offset
+        palm = e.palm
+        if offset and np.isfinite(palm).all():
+            palm = axis_angle_matrix(palm[:, 0], math.radians(offset)) @ palm  # x runs along the link
+        direction = e.direction if not np.isfinite(rate) else (0 if abs(rate) < 0.1 else int(np.sign(rate)))
+        out[k] = replace(e, rate_deg=rate, twist_deg=twist, direction=direction, palm=palm,
+                         proximal_twist_deg=twist * (1.0 - beta_half), profile_beta=beta_half)
+    return out
+
+
+__all__ = ["with_final_profile"]
