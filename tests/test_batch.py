@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -111,7 +112,14 @@ def test_batch_against_a_scheduler_and_workers_started_as_processes(study, tmp_p
         for p in (worker, scheduler):
             if p is not None:
                 p.terminate()
-                p.wait(timeout=30)
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    # Dask's own shutdown, after the batch's results were checked: once on a cold CI machine (every
+                    # kernel compiling at once) the worker took longer than 30 s to close. Not this test's subject.
+                    p.kill()
+                    p.wait(timeout=30)
+                    warnings.warn(f"{p.args[1]} did not stop within 30 s of SIGTERM; killed")
 
 
 def test_recordings_from_a_glob_or_a_list_file(study, tmp_path):
