@@ -53,6 +53,8 @@ def conditions() -> dict[str, dict]:
                                               "parametric.distance_m": 1.8},
         "linear profile + stereo": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "linear",
                                     "stereo": True},
+        # most of the twist near the wrist: what the linear profile model cannot follow (docs/benchmarks.md)
+        "quadratic profile": {"frames": 180, "parametric.twist_hz": 0.6, "twist_profile": "quadratic"},
         "coarse print (2.5 cm patches)": {"frames": 180, "parametric.twist_hz": 0.6, "sleeve_patch_m": 0.025},
         "fine print (5 mm patches)": {"frames": 180, "parametric.twist_hz": 0.6, "sleeve_patch_m": 0.005},
         "round section, 12 mm markers": {"frames": 180, "parametric.twist_hz": 0.6, "forearm_section": "round",

@@ -267,3 +267,20 @@ def test_bad_synth_config(tmp_path):
     with pytest.raises(InputError, match="unknown marker 'R_NOSE'"):
         synthesize(tmp_path / "o", load_synth_config(None, frames=2, hide=[{"marker": "R_NOSE", "start": 0,
                                                                              "stop": 1}]))
+
+
+@pytest.mark.parametrize("profile, half_share", [("linear", 0.5), ("quadratic", 0.25)])
+def test_a_twist_profile_turns_the_sleeve_along_the_forearm(profile, half_share):
+    """The sleeve's twist from none at the elbow to the hand's at the wrist: half of it at mid-forearm when
+    linear, a quarter when it grows as the square of the fraction; the truth's proximal twist is the elbow's."""
+    from twistcap.synth.generate import build_motion, synth_camera
+    from twistcap.synth.scene import SceneModel
+
+    config = load_synth_config(None, frames=20, twist_profile=profile)
+    scene = SceneModel(config, build_motion(config), synth_camera(config))
+    for side, (fractions, angles) in scene.sleeve_profiles.items():
+        wrist = np.radians(np.cumsum(scene.twist_increments_deg[f"{side}_FOREARM"]))
+        assert np.abs(wrist).max() > np.radians(5)
+        np.testing.assert_allclose(np.interp(0.5, fractions, angles[-1]), half_share * wrist[-1], atol=1e-9)
+        np.testing.assert_allclose(angles[:, 0], 0.0)
+        np.testing.assert_allclose(angles[:, -1], wrist, atol=1e-9)

@@ -159,9 +159,10 @@ class SynthConfig:
     #                               fabric of modest contrast, 2 a bold print, 0.3 a faint knit
     sleeve_patch_m: float = 0.01  # the size of the print's patches: 0.005 a fine print, 0.025 a coarse one
     sleeve_relief_m: float = 0.0015
-    twist_profile: Literal["rigid", "linear", "csv"] = "rigid"  # how the sleeve's twist varies along the forearm:
-    #   rigid (all of it turns with the hand), linear (0 at the elbow to the full twist at the wrist, as a forearm's
-    #   skin does), csv (S_TWIST_deg@F columns of the motion CSV give it at fractions F); truth: the wrist's twist
+    twist_profile: Literal["rigid", "linear", "quadratic", "csv"] = "rigid"  # how the sleeve's twist varies along
+    #   the forearm: rigid (all of it turns with the hand), linear (0 at the elbow to the full twist at the wrist,
+    #   as a forearm's skin does), quadratic (as the square of the fraction: most of it near the wrist), csv
+    #   (S_TWIST_deg@F columns of the motion CSV give it at fractions F); truth: the wrist's twist
     forearm_section: Literal["elliptic", "round"] = "elliptic"  # 36 x 28 mm semi-axes, or round (32 mm)
     forearm_taper: float = 0.0  # the forearm's section, elbow to wrist, changes by this share of its middle's:
     #   0.4 is 20 % thicker at the elbow and 20 % thinner at the wrist (a real forearm's muscle); 0: a cylinder

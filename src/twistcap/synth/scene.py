@@ -160,11 +160,15 @@ class SceneModel:
             self.body_poses[f"marker:{name}"] = rigid(rot, centre)
 
     def _sleeve_profile(self, arm) -> tuple[np.ndarray, np.ndarray]:
-        """Fractions along the forearm (K,) and the sleeve's twist there (T, K), radians from frame 0: linear
-        from none at the elbow to the hand's twist at the wrist, or the motion CSV's profile."""
+        """Fractions along the forearm (K,) and the sleeve's twist there (T, K), radians from frame 0: from none
+        at the elbow to the hand's twist at the wrist, linear or as the fraction's square (knots every tenth,
+        linear between them), or the motion CSV's profile."""
         twist = np.radians(np.cumsum(arm.twist_increments_deg()))  # the hand's (wrist's) twist from frame 0
         if self.config.twist_profile == "linear":
             return np.array([0.0, 1.0]), np.stack([np.zeros_like(twist), twist], axis=1)
+        if self.config.twist_profile == "quadratic":
+            fractions = np.linspace(0.0, 1.0, 11)
+            return fractions, twist[:, None] * fractions ** 2
         if arm.twist_profile is None:
             raise InputError(f"twist_profile = 'csv': the motion CSV has no {arm.side}_TWIST_deg@F columns")
         fractions, angles_deg = arm.twist_profile
