@@ -156,3 +156,29 @@ def _check_dropped_decoder(path):
     del decoder
     gc.collect()
     assert not proc.is_alive() and not Path("/dev/shm", block).exists()
+
+
+def _report_opencv_threads(conn) -> None:
+    import cv2
+
+    conn.send(cv2.getNumThreads())
+
+
+def test_a_worker_is_forked_with_opencvs_thread_pool_stopped():
+    """OpenCV's pthreads pool does not survive a fork: a child forked while it had threads could hang in its first
+    cv2.remap (a stereo decoder did, once, in CI). Workers start with the pool stopped, so they run OpenCV on
+    their own thread, and the parent's pool is as it was."""
+    import cv2
+
+    from twistcap._fork import start
+
+    before = cv2.getNumThreads()
+    assert before > 1 or multiprocessing.cpu_count() == 1  # the premise: a pool to stop
+    ours, theirs = multiprocessing.Pipe()
+    proc = multiprocessing.get_context("fork").Process(target=_report_opencv_threads, args=(theirs,))
+    start(proc)
+    try:
+        assert ours.recv() == 1
+    finally:
+        proc.join(10)
+    assert cv2.getNumThreads() == before

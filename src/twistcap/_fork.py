@@ -6,6 +6,7 @@ from __future__ import annotations
 import gc
 import multiprocessing
 import signal
+import sys
 import threading
 from typing import Callable
 
@@ -24,12 +25,22 @@ def start(proc: multiprocessing.process.BaseProcess) -> None:
     """Start a forked worker with the parent's objects out of the child's garbage collection (``gc.freeze``): a
     child that collected what the parent had left for the collector would run its destructors, and some wait on
     threads that a fork does not copy (a RealSense playback's waited forever, in a decoder process forked after
-    a RealSense file was read). The child's own garbage is collected as usual."""
+    a RealSense file was read). The child's own garbage is collected as usual.
+
+    OpenCV's thread pool is stopped across the fork, so the child runs OpenCV on its own thread: a child forked
+    while the pool had threads hung in its first ``cv2.remap`` (a stereo decoder, once in a CI run; 3 of 30 forks
+    in a loop that remaps in both, none with the pool stopped). The parent's pool starts again afterwards."""
+    cv2 = sys.modules.get("cv2")  # only if something here uses it already
+    threads = cv2.getNumThreads() if cv2 is not None else None
+    if cv2 is not None:
+        cv2.setNumThreads(1)  # 1 (not 0) stops the pthreads pool's threads at once
     gc.freeze()
     try:
         proc.start()
     finally:
         gc.unfreeze()
+        if cv2 is not None:
+            cv2.setNumThreads(threads)
 
 
 class FrameLayout:
