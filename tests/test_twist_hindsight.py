@@ -7,7 +7,7 @@ import pytest
 
 from twistcap.geometry import axis_angle_matrix
 from twistcap.twist.hindsight import with_final_profile
-from twistcap.twist.tracker import TwistEstimate, distal_scale, profile_beta
+from twistcap.twist.tracker import TwistEstimate, mean_share, profile_beta
 
 MEAN_FRACTION = 0.55
 
@@ -23,7 +23,7 @@ def causal_estimates(true_rates, rhos, palm0=np.eye(3)):
     out, twist, palm = [], 0.0, palm0
     for rate, rho, truth in zip(true_rates, rhos, true_rho):
         tracked = np.isfinite(rho)
-        read = rate * distal_scale(rho, MEAN_FRACTION) / distal_scale(truth, MEAN_FRACTION) if tracked else np.nan
+        read = rate * mean_share(truth, MEAN_FRACTION) / mean_share(rho, MEAN_FRACTION) if tracked else np.nan
         if tracked:
             twist += read
             palm = axis_angle_matrix(palm[:, 0], math.radians(read)) @ palm

@@ -47,7 +47,7 @@ class SessionWriter:
         self.flush = flush
         self.deferred: list[tuple] | None = [] if smooth_markers else None
         self.defer_twist = defer_twist
-        self.frames: list[tuple[int, float]] = []  # (index, time) of each frame written
+        self.frames: list[tuple[int, float]] = []  # (index, time) of each frame whose twist rows wait for commit
         self._stack = contextlib.ExitStack()
         self._handles = [self._stack.enter_context(atomic_file(self.out / "markers.csv", newline=""))]
         self.markers = MarkerCsvWriter(self._handles[0])
@@ -67,9 +67,11 @@ class SessionWriter:
             self.deferred.append((result.index, result.time_s, result.markers))
         else:
             self.markers.write(result.index, result.time_s, result.markers)
-        self.frames.append((result.index, result.time_s))
-        if self.twist is not None and not self.defer_twist:
-            self._write_twist(result.index, result.time_s, result.twist)
+        if self.twist is not None:
+            if self.defer_twist:
+                self.frames.append((result.index, result.time_s))
+            else:
+                self._write_twist(result.index, result.time_s, result.twist)
         if self.flush:
             for h in self._handles:
                 h.flush()

@@ -19,7 +19,9 @@ from typing import Sequence
 import numpy as np
 
 from ..geometry import axis_angle_matrix
-from .tracker import TwistEstimate, distal_scale, profile_beta
+from .tracker import TwistEstimate, mean_share, profile_beta
+
+MIN_SHARE = 0.05  # a final profile that puts less of the wrist's twist than this at the flows is not carried
 
 
 def _stretches(estimates: Sequence[TwistEstimate]) -> list[tuple[int, int]]:
@@ -49,11 +51,11 @@ def with_final_profile(estimates: Sequence[TwistEstimate]) -> list[TwistEstimate
         beta_half = e.profile_beta
         if np.isfinite(final_rho[k]):
             beta_half = profile_beta(final_rho[k], 0.5)
-            if np.isfinite(rate):
-                ratio = distal_scale(final_rho[k], e.mean_fraction) / distal_scale(e.profile_rho, e.mean_fraction)
-                if np.isfinite(ratio):
-                    offset += rate * (ratio - 1.0)
-                    rate = rate * ratio
+            final_share = mean_share(final_rho[k], e.mean_fraction)
+            if np.isfinite(rate) and final_share > MIN_SHARE:  # (a profile with ~no twist at the flows: no reading)
+                ratio = mean_share(e.profile_rho, e.mean_fraction) / final_share
+                offset += rate * (ratio - 1.0)
+                rate = rate * ratio
         twist = e.twist_deg + offset
         palm = e.palm
         if offset and np.isfinite(palm).all():

@@ -109,13 +109,12 @@ def profile_beta(rho: float, mean_fraction: float) -> float:
     return beta * float(np.clip((abs(beta) - lo) / (hi - lo), 0.0, 1.0))
 
 
-def distal_scale(rho: float, mean_fraction: float) -> float:
-    """The twist at the ``to`` end per unit of twist at ``mean_fraction`` (1 on a rigid limb; NaN where the
-    profile would put no twist there)."""
+def mean_share(rho: float, mean_fraction: float) -> float:
+    """The twist at ``mean_fraction`` along the link per unit of twist at its ``to`` end, under the profile of
+    slope ``rho`` (1 on a rigid limb, and where the fraction is unknown)."""
     if not np.isfinite(mean_fraction):
         return 1.0
-    proximal_share = 1.0 - profile_beta(rho, mean_fraction) * (1.0 - mean_fraction)
-    return 1.0 / proximal_share if proximal_share > 0.05 else float("nan")
+    return 1.0 - profile_beta(rho, mean_fraction) * (1.0 - mean_fraction)
 
 
 class LimbModel:
@@ -274,8 +273,7 @@ class LimbModel:
 
     def distal(self, fit_rate: float, mean_fraction: float) -> float:
         """The twist at the ``to`` end for a fit's twist at ``mean_fraction``."""
-        beta = self.beta(mean_fraction)
-        return fit_rate / (1.0 - beta * (1.0 - mean_fraction)) if np.isfinite(mean_fraction) else fit_rate
+        return fit_rate / mean_share(self.rho(), mean_fraction) if np.isfinite(mean_fraction) else fit_rate
 
 
 def _depth_sigmas(flow: Flow3D) -> dict:
