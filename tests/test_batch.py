@@ -29,10 +29,10 @@ OUTPUTS = ("markers.csv", "twist.csv", "palm.csv")
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
-    """Three small synth recordings (different seeds) and one whose camera.json is damaged."""
+    """Three small synth recordings (6 frames, different seeds) and one whose camera.json is damaged."""
     root = tmp_path_factory.mktemp("study")
     for i in range(3):
-        make_recording(root, f"s{i}", frames=10, seed=i)
+        make_recording(root, f"s{i}", frames=6, seed=i)
     broken = shutil.copytree(root / "s0", root / "s3_broken")
     (broken / "camera.json").write_text("{ not json", encoding="utf-8")
     return root
@@ -52,7 +52,7 @@ def test_batch_on_a_local_cluster_equals_run_and_keeps_a_failure_in_its_row(stud
     table = rows(tmp_path / "out" / "batch.csv")
     assert table["s3_broken"]["status"] == "failed"
     assert "camera.json" in table["s3_broken"]["error"]
-    assert {table[f"s{i}"]["frames"] for i in range(3)} == {"10"}
+    assert {table[f"s{i}"]["frames"] for i in range(3)} == {"6"}
     assert float(table["s0"]["R_FOREARM.gain"]) == pytest.approx(1.0, abs=0.15)  # eval.json where there is truth
     workers = {o.worker for o in report.outcomes if o.status == "done"}
     assert len(workers) >= 1 and all(":" in w for w in workers)

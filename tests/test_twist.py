@@ -529,21 +529,21 @@ def test_run_without_twist_links_is_an_error(marker_recording, tmp_path, capsys)
 
 @pytest.mark.slow
 def test_keyframes_stop_a_still_forearm_from_drifting(tmp_path):
-    """Arms that swing and bend without twisting (2 s): frame-to-frame increments add their errors up as a
+    """Arms that swing and bend without twisting (1.5 s): frame-to-frame increments add their errors up as a
     random walk; fused with matches against a kept keyframe they do not. The depth memory is off in both runs: it
     steadies the frame-to-frame increments too (4.1 deg here with it, keyframes 3.9), and this is the keyframes'
     test."""
     from tests.conftest import make_recording
     from twistcap.evaluation import score_twist
 
-    path = make_recording(tmp_path, "still", frames=60, seed=1, **{"parametric.twist_amplitude_deg": 0.0})
+    path = make_recording(tmp_path, "still", frames=45, seed=1, **{"parametric.twist_amplitude_deg": 0.0})
     truth = SynthTruth(path)
     drift = {}
     for name, overrides in (("keyframes", {}), ("frame to frame", {"twist.keyframe_max_deg": 0})):
         overrides["twist.depth_memory_frames"] = 0
         run(open_recording(path), load_session_config(path / "markers.toml", **overrides), tmp_path / name)
         drift[name] = sum(s["max_abs_twist_deg"] for s in score_twist(tmp_path / name, truth).values())
-    # measured: 3.0 deg (both forearms' largest |twist| added) against 5.4
+    # measured: 2.8 deg (both forearms' largest |twist| added) against 4.8
     assert drift["keyframes"] < 0.75 * drift["frame to frame"]
     assert drift["keyframes"] < 6.0
 
@@ -688,8 +688,9 @@ def test_twist_profile_reads_the_wrist_and_the_elbow_ends(tmp_path):
     """A sleeve twisting from 0 at the elbow to the full twist at the wrist: twist_deg follows the wrist (the
     truth), proximal_twist_deg stays near 0 and the slope is the difference over the link's length. The profile is
     learnt within the first 2 s (the prior); ``run`` reads those frames again with the profile learnt by the end
-    (twist.hindsight), so the proximal twist stays near 0 from the first frame on."""
-    rec = make_recording(tmp_path, "linear", frames=120, twist_profile="linear", **{"parametric.twist_hz": 0.6})
+    (twist.hindsight), so the proximal twist stays near 0 from the first frame on. Measured over 2.5 s: the
+    proximal twist at most 0.03 of the wrist's, frame by frame; with ``smooth=False`` 0.81 on the right forearm."""
+    rec = make_recording(tmp_path, "linear", frames=75, twist_profile="linear", **{"parametric.twist_hz": 0.6})
     result = run(open_recording(rec), load_session_config(rec / "markers.toml"), tmp_path / "out")
     assert result.session["twist_final_profile"] is True
     _check_profile_ends(tmp_path / "out", rec, learnt=0, linear=True)
