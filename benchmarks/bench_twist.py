@@ -83,6 +83,9 @@ def conditions() -> dict[str, dict]:
                                        "motion_file": str(MOCAP / "Qualisys.c3d")}
         c["Vicon walk (60 fps)"] = {"frames": 160, "fps": 60.0, "motion": "c3d", "c3d_distance_m": 1.3,
                                     "motion_file": str(MOCAP / "Movement_trial.c3d")}
+        # real motion on a skin that turns from none at the elbow: a walk's twist is about as small as its noise
+        c["linear profile + Qualisys walk"] = {**c["Qualisys walk (60 fps)"], "twist_profile": "linear"}
+        c["linear profile + tennis serve"] = {**c["tennis serve (60 fps)"], "twist_profile": "linear"}
     return c
 
 

@@ -725,6 +725,32 @@ def test_the_profile_is_learnt_only_where_the_slopes_show_it(true_beta):
             assert limb.beta(0.5) == pytest.approx(1.0, abs=0.2), seed
 
 
+def test_a_profile_under_small_noisy_twists_is_not_read_rigid():
+    """A walk turns the forearm by a degree or two a frame, about as much as the fits' twists are off by. That
+    noise in the regressor pulled the pooled slope towards rigid (0.78 of a skin's with no twist at the elbow here,
+    0.70 on the rendered Qualisys walk); taken out with the fits' own (inflated) standard errors, it reads the skin
+    (rho = 2 at the middle of the link: slope = the wrist's twist, twice the middle's)."""
+    from twistcap.config import TwistConfig
+    from twistcap.twist.estimate import TwistFit
+    from twistcap.twist.tracker import STDERR_INFLATION, LimbModel
+
+    noise = np.radians(0.6)
+    plain, settled = [], []
+    for seed in range(7):
+        rng = np.random.default_rng(seed)
+        limb = LimbModel(TwistConfig())
+        for k in range(300):  # 60 fps, the wrist's twist jitters by 2 deg; the fits at the middle of the link
+            distal = np.radians(rng.normal(0.0, 2.0))
+            twist = 0.5 * distal + rng.normal(0.0, noise)
+            fit = TwistFit(twist, noise / STDERR_INFLATION, 100, 1.0, np.eye(3), np.zeros(3),
+                           distal + rng.normal(0.0, np.radians(3.0)), 0.0, 0.5)
+            limb.add_profile(fit, k / 60)
+        plain.append(limb.sxy / limb.sxx)
+        settled.append(limb.rho(settled=True))
+    assert np.median(plain) < 0.85 * 2.0  # the premise
+    assert np.median(settled) == pytest.approx(2.0, rel=0.1)  # measured: 2.16 (1.65-2.47 over the seeds)
+
+
 def test_the_twist_reads_true_without_depth_noise_to_hide_a_bias(tmp_path):
     """Without depth noise the twist read 2 % short (0.979, 0.974 here): Lucas-Kanade windows warped on their
     neighbourhood's plane, where a limb's flank curves away within the window. Warped on the quadric fitted to the

@@ -1,6 +1,7 @@
-"""A whole recording's twist read again with the profile each tracked stretch ended with (twist.hindsight)."""
+"""A whole recording's twist read again with the profile the recording ended with (twist.hindsight)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,13 +16,10 @@ MEAN_FRACTION = 0.55
 def causal_estimates(true_rates, rhos, palm0=np.eye(3)):
     """What the frame-by-frame tracker reports for a limb whose wrist turns by ``true_rates`` (deg/frame), when
     it carries each frame's twist from the flows' mean position with the slopes ``rhos`` learnt so far, and the
-    limb's true slope is the one its tracked stretch ends with; a NaN slope: the link was not tracked that frame."""
-    true_rho, last = np.empty(len(rhos)), np.nan
-    for k in range(len(rhos) - 1, -1, -1):
-        last = rhos[k] if np.isfinite(rhos[k]) and not np.isfinite(last) else (last if np.isfinite(rhos[k]) else np.nan)
-        true_rho[k] = last
+    limb's true slope is the one the recording ends with; a NaN slope: the link had no increment that frame."""
+    truth = [r for r in rhos if np.isfinite(r)][-1]
     out, twist, palm = [], 0.0, palm0
-    for rate, rho, truth in zip(true_rates, rhos, true_rho):
+    for rate, rho in zip(true_rates, rhos):
         tracked = np.isfinite(rho)
         read = rate * mean_share(truth, MEAN_FRACTION) / mean_share(rho, MEAN_FRACTION) if tracked else np.nan
         if tracked:
@@ -30,7 +28,7 @@ def causal_estimates(true_rates, rhos, palm0=np.eye(3)):
         out.append(TwistEstimate("R_FOREARM", int(np.sign(read)) if tracked else 0, read, twist, 100, 1.0, read, 0.2,
                                  palm.copy(), np.zeros(3), proximal_twist_deg=twist * (1 - profile_beta(rho, 0.5)),
                                  profile_beta=profile_beta(rho, 0.5), link_length_m=0.26, profile_rho=rho,
-                                 mean_fraction=MEAN_FRACTION if tracked else np.nan))
+                                 mean_fraction=MEAN_FRACTION if tracked else np.nan, settled_rho=rho))
     return out
 
 
@@ -55,16 +53,30 @@ def test_early_frames_read_with_the_profile_learnt_by_the_end():
         assert angle == pytest.approx(f.twist_deg - e.twist_deg, abs=1e-9)
 
 
-def test_a_stretch_keeps_its_own_profile_and_a_rigid_limb_is_left_alone():
-    """The profile starts again after the link was lost: each stretch is read with its own final slope. A
-    stretch that ends rigid (the significance test) undoes a slope believed for a while."""
+def test_the_profile_is_the_limbs_across_a_loss_and_a_rigid_limb_is_left_alone():
+    """The profile is a property of the limb (LimbModel keeps it while the link is lost): every stretch is read
+    with the slope the recording ended with. A recording that ends rigid (the significance test) undoes a slope
+    believed for a while."""
     true = np.full(40, 2.0)
-    rhos = np.r_[np.linspace(0.0, 1.5, 20), [np.nan], np.full(10, 0.8), np.linspace(0.8, 0.0, 9)]
+    rhos = np.r_[np.linspace(0.0, 1.5, 20), [np.nan], np.full(10, 1.5), np.linspace(1.5, 1.2, 9)]
     fixed = with_final_profile(causal_estimates(true, rhos))
     rates = np.array([e.rate_deg for e in fixed])
     np.testing.assert_allclose(rates[:20], 2.0, atol=1e-9)
     assert np.isnan(rates[20])
     np.testing.assert_allclose(rates[21:], 2.0, atol=1e-9)
     assert fixed[-1].twist_deg == pytest.approx(2.0 * 39, abs=1e-9)
+    believed = causal_estimates(true, np.r_[np.linspace(0.0, 0.8, 30), np.zeros(10)])
+    np.testing.assert_allclose([e.rate_deg for e in with_final_profile(believed)], 2.0, atol=1e-9)
     rigid = causal_estimates(true, np.zeros(40))
     assert [e.rate_deg for e in with_final_profile(rigid)] == [e.rate_deg for e in rigid]
+
+
+def test_the_final_profile_is_the_settled_one():
+    """The last increment's settled slope (without the starting prior) is the one the recording is read with."""
+    causal = causal_estimates(np.full(10, 2.0), np.full(10, 1.0))
+    causal[-1] = replace(causal[-1], settled_rho=1.6)
+    causal.append(replace(causal[-1], profile_rho=np.nan, settled_rho=np.nan, rate_deg=np.nan))  # no increment
+    fixed = with_final_profile(causal)
+    share = mean_share(1.0, MEAN_FRACTION) / mean_share(1.6, MEAN_FRACTION)
+    np.testing.assert_allclose([e.rate_deg for e in fixed[:-1]], 2.0 * share, atol=1e-9)
+    assert fixed[-1].proximal_twist_deg == pytest.approx(fixed[-1].twist_deg * (1 - profile_beta(1.6, 0.5)))

@@ -217,7 +217,7 @@ def run(recording: Recording, config: SessionConfig, out: str | Path | None = No
     smooth
         The whole recording is at hand: smooth each marker's distance along its ray both ways
         (:func:`twistcap.markers.smoothing.smooth_trajectories`) before writing markers.csv, and carry every
-        frame's twist to the link's ``to`` end with the twist profile learnt by the end of its tracked stretch
+        frame's twist to the link's ``to`` end with the twist profile learnt by the end of the recording
         (:mod:`twistcap.twist.hindsight`); the per-frame stream (:func:`process`, live capture) has the causal
         filter and the profile learnt so far only.
     save_flows

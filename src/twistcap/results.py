@@ -146,8 +146,8 @@ class ResultCollector:
             self.smoothed = smooth_trajectories(np.stack(self.measured), np.asarray(self.times), fps)
 
     def carry_with_final_profile(self) -> None:
-        """Each link's rates carried to its ``to`` end with the twist profile learnt by the end of each tracked
-        stretch (:func:`twistcap.twist.hindsight.with_final_profile`)."""
+        """Each link's rates carried to its ``to`` end with the twist profile learnt by the end of the recording
+        (:func:`twistcap.twist.hindsight.with_final_profile`)."""
         from .twist.hindsight import with_final_profile
 
         where: dict[str, list[tuple[int, int]]] = {}

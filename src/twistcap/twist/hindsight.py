@@ -4,10 +4,11 @@ Frame by frame, the twist measured on the middle of a forearm is carried to the 
 learnt so far (:class:`twistcap.twist.tracker.LimbModel`), which starts rigid and counts a slope only once it
 stands out of the fits' scatter. A forearm whose skin turns less at the elbow than at the wrist is therefore read
 short over the first seconds (0.79-0.94 of the wrist's rate over the first 2 s at 1.8 m, docs/history.md). When
-the whole recording is at hand (``run``), each continuously tracked stretch is read again with the profile that
-stretch ended with: every rate is rescaled from the profile it was carried with to the final one, and the
-cumulative twist, the proximal twist and the hand's orientation follow. On a rigid limb the final profile is rigid
-and the figures change only where a profile was briefly believed.
+the whole recording is at hand (``run``), every frame is read again with the profile as the last frame knows it
+(``settled_rho``: the limb's, kept while the link is lost and found again, and without the prior that only starts
+it): every rate is rescaled from the profile it was carried with to the final one, and the cumulative twist, the
+proximal twist and the hand's orientation follow. On a rigid limb the final profile is rigid and the figures
+change only where a profile was briefly believed.
 """
 
 from __future__ import annotations
@@ -24,34 +25,25 @@ from .tracker import TwistEstimate, mean_share, profile_beta
 MIN_SHARE = 0.05  # a final profile that puts less of the wrist's twist than this at the flows is not carried
 
 
-def _stretches(estimates: Sequence[TwistEstimate]) -> list[tuple[int, int]]:
-    """(start, stop) of each run of frames over which the link's profile was learnt without a break."""
-    runs, start = [], None
-    for k, e in enumerate(estimates):
+def final_rho(estimates: Sequence[TwistEstimate]) -> float:
+    """The profile slope the last frame with an increment knows (NaN: the link never had one)."""
+    for e in reversed(estimates):
         if np.isfinite(e.profile_rho):
-            start = k if start is None else start
-        elif start is not None:
-            runs.append((start, k))
-            start = None
-    if start is not None:
-        runs.append((start, len(estimates)))
-    return runs
+            return e.settled_rho if np.isfinite(e.settled_rho) else e.profile_rho
+    return float("nan")
 
 
 def with_final_profile(estimates: Sequence[TwistEstimate]) -> list[TwistEstimate]:
-    """One link's estimates of a whole recording (in frame order), each stretch's rates carried to the ``to`` end
-    with the profile that stretch ended with (see the module docstring)."""
+    """One link's estimates of a whole recording (in frame order), every rate carried to the ``to`` end with the
+    profile the recording ended with (see the module docstring)."""
     out = list(estimates)
-    final_rho = np.full(len(out), np.nan)
-    for start, stop in _stretches(out):
-        final_rho[start:stop] = out[stop - 1].profile_rho
+    final = final_rho(out)
     offset = 0.0  # degrees: the corrected cumulative twist minus the frame-by-frame one
     for k, e in enumerate(out):
         rate = e.rate_deg
-        beta_half = e.profile_beta
-        if np.isfinite(final_rho[k]):
-            beta_half = profile_beta(final_rho[k], 0.5)
-            final_share = mean_share(final_rho[k], e.mean_fraction)
+        beta_half = profile_beta(final, 0.5) if np.isfinite(final) else e.profile_beta
+        if np.isfinite(e.profile_rho) and np.isfinite(final):
+            final_share = mean_share(final, e.mean_fraction)
             if np.isfinite(rate) and final_share > MIN_SHARE:  # (a profile with ~no twist at the flows: no reading)
                 ratio = mean_share(e.profile_rho, e.mean_fraction) / final_share
                 offset += rate * (ratio - 1.0)

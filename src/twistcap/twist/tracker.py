@@ -67,8 +67,10 @@ class TwistEstimate:
     votes: dict | None = None  # the paper's six bins (+x .. -z) over the valid flows, in the link frame
     link_frame: np.ndarray | None = None  # (3, 3) columns x_L, y_L, z_L in the previous frame (camera frame)
     profile_rho: float = float("nan")  # the profile slope the rate was carried to the ``to`` end with
-    #                                    (LimbModel.rho; NaN: the link was not tracked, its profile starts again)
+    #                                    (LimbModel.rho; NaN: no increment this frame)
     mean_fraction: float = float("nan")  # where along the link the rate's flows lay on average
+    settled_rho: float = float("nan")  # the slope once this frame's fit is pooled, without the rigid prior that
+    #                                    starts the profile (LimbModel.rho(settled=True); what twist.hindsight uses)
 
 
 @dataclass
@@ -139,6 +141,7 @@ class LimbModel:
     def __init__(self, config) -> None:
         self.config = config
         self.sxx = self.sxy = self.syy = self.n = 0.0  # profile regression of slope on twist
+        self.svv = 0.0  # the twists' noise variance, summed as sxx is (errors in the regressor)
         self._profile_time: float | None = None
         self._profile_start: float | None = None
         self.reset()
@@ -246,11 +249,15 @@ class LimbModel:
         self.sxx = decay * self.sxx + fit.rate_rad ** 2
         self.sxy = decay * self.sxy + fit.rate_rad * fit.slope_rad
         self.syy = decay * self.syy + fit.slope_rad ** 2
+        self.svv = decay * self.svv + (STDERR_INFLATION * fit.stderr_rad) ** 2 if np.isfinite(fit.stderr_rad) \
+            else decay * self.svv
         self.n = decay * self.n + 1.0
 
-    def rho(self) -> float:
+    def rho(self, settled: bool = False) -> float:
         """The profile's slope per unit of twist at the flows' mean position (0: rigid), as far as the pooled fits
-        show it; :func:`profile_beta` turns it into the profile's shape."""
+        show it; :func:`profile_beta` turns it into the profile's shape. ``settled``: its size without the rigid
+        prior, which only keeps the first seconds' few fits from teaching a shape (whether a profile is there at
+        all is judged with the prior either way)."""
         if self.config.profile != "linear" or self.n < 3:
             return 0.0  # (fewer than three fits: no scatter to judge the slope by)
         # Prior: rigid, with the weight of `profile_prior` matches that turned by 5 deg, fading as data come in (a
@@ -264,7 +271,11 @@ class LimbModel:
         scatter = max(self.syy - 2.0 * rho * self.sxy + rho * rho * self.sxx, 0.0) / (self.n - 1.0)
         z = abs(rho) * math.sqrt(self.sxx + prior) / max(math.sqrt(scatter), 1e-12)
         z_lo, z_hi = PROFILE_SIGNIFICANCE
-        return rho * float(np.clip((z - z_lo) / (z_hi - z_lo), 0.0, 1.0))
+        # The twists are measured with noise, which adds to sxx and shrinks the regression's slope towards
+        # rigid: by 30 % where the limb turns by a degree or two (a walk). Their variance taken out (at most half
+        # of sxx) undoes that; where it turns by tens of degrees it changes nothing.
+        unbiased = self.sxy / (max(self.sxx - self.svv, 0.5 * self.sxx) + (0.0 if settled else prior))
+        return unbiased * float(np.clip((z - z_lo) / (z_hi - z_lo), 0.0, 1.0))
 
     def beta(self, mean_fraction: float) -> float:
         """The profile's shape (0 rigid, 1 none at the ``from`` end), seen from a fit whose flows lie at
@@ -510,7 +521,7 @@ class LinkTwist:
                              math.degrees(stderr) if np.isfinite(stderr) else float("nan"), self.palm.copy(), ends[1],
                              match.flow, kept, self._proximal_deg(), self.limb.beta(match.fit.mean_fraction),
                              _length(ends), match.axis, votes, L, profile_rho=rho,
-                             mean_fraction=float(match.fit.mean_fraction))
+                             mean_fraction=float(match.fit.mean_fraction), settled_rho=self.limb.rho(settled=True))
 
     def _search_turns(self, prev: _Seen, ff: FlowFrame, ends, predicted: float, failed: _Match, *,
                       wide: bool) -> _Match:
