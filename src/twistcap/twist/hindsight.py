@@ -25,19 +25,16 @@ from .tracker import TwistEstimate, mean_share, profile_beta
 MIN_SHARE = 0.05  # a final profile that puts less of the wrist's twist than this at the flows is not carried
 
 
-def final_rho(estimates: Sequence[TwistEstimate]) -> float:
-    """The profile slope the last frame with an increment knows (NaN: the link never had one)."""
-    for e in reversed(estimates):
-        if np.isfinite(e.profile_rho):
-            return e.settled_rho if np.isfinite(e.settled_rho) else e.profile_rho
-    return float("nan")
+def _final_rho(estimates: Sequence[TwistEstimate]) -> float:
+    """The settled profile slope of the last frame with an increment (NaN: the link never had one)."""
+    return next((e.settled_rho for e in reversed(estimates) if np.isfinite(e.settled_rho)), float("nan"))
 
 
 def with_final_profile(estimates: Sequence[TwistEstimate]) -> list[TwistEstimate]:
     """One link's estimates of a whole recording (in frame order), every rate carried to the ``to`` end with the
     profile the recording ended with (see the module docstring)."""
     out = list(estimates)
-    final = final_rho(out)
+    final = _final_rho(out)
     offset = 0.0  # degrees: the corrected cumulative twist minus the frame-by-frame one
     for k, e in enumerate(out):
         rate = e.rate_deg

@@ -249,8 +249,8 @@ class LimbModel:
         self.sxx = decay * self.sxx + fit.rate_rad ** 2
         self.sxy = decay * self.sxy + fit.rate_rad * fit.slope_rad
         self.syy = decay * self.syy + fit.slope_rad ** 2
-        self.svv = decay * self.svv + (STDERR_INFLATION * fit.stderr_rad) ** 2 if np.isfinite(fit.stderr_rad) \
-            else decay * self.svv
+        noise = STDERR_INFLATION * fit.stderr_rad if np.isfinite(fit.stderr_rad) else 0.0
+        self.svv = decay * self.svv + noise ** 2
         self.n = decay * self.n + 1.0
 
     def rho(self, settled: bool = False) -> float:
